@@ -1,0 +1,11 @@
+"""jaxsoft: differentiable dynamics and identification of planar extensible continuum arms."""
+
+from jaxsoft.integrate import InputTable as InputTable
+from jaxsoft.integrate import Status as Status
+from jaxsoft.integrate import Trajectory as Trajectory
+from jaxsoft.integrate import simulate as simulate
+from jaxsoft.models import ContinuumModel as ContinuumModel
+from jaxsoft.models import EnergyTerms as EnergyTerms
+from jaxsoft.models import Paper2007 as Paper2007
+from jaxsoft.models import PCC as PCC
+from jaxsoft.params import Params as Params

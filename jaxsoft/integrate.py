@@ -1,0 +1,208 @@
+"""Fixed-step RK4 over `lax.scan`, with inputs, saving and failure reporting."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+OK, NONFINITE, NONPOSITIVE_LENGTH = 0, 1, 2
+STATUS_MESSAGES = {
+    OK: "ok",
+    NONFINITE: "the state became non-finite (NaN or inf): the step is probably unstable, try a smaller dt",
+    NONPOSITIVE_LENGTH: "a section length reached zero or below: the arm collapsed (too soft, or too large a load)",
+}
+
+
+class Status(NamedTuple):
+    """Why and when a rollout stopped: `code` (0 ok, 1 non-finite, 2 length <= 0),
+    `step` (first failed RK4 step, -1 if none) and `time` (s, NaN if none)."""
+
+    code: jax.Array
+    step: jax.Array
+    time: jax.Array
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Trajectory:
+    """Saved samples of a rollout: `t` `(T,)` s, `q`, `qd`, `tau` `(T, 2N)`, and `status`.
+
+    After a failure, samples from the failed step on are NaN.
+    """
+
+    t: jax.Array
+    q: jax.Array
+    qd: jax.Array
+    tau: jax.Array
+    status: Status
+
+    @property
+    def ok(self):
+        return self.status.code == OK
+
+    def message(self) -> str:
+        """A one-line, human-readable status (outside jit)."""
+        code = int(self.status.code)
+        if code == OK:
+            return "ok"
+        return f"failed at t = {float(self.status.time):.6g} s (step {int(self.status.step)}): {STATUS_MESSAGES[code]}"
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class InputTable:
+    """Generalized forces sampled at times `t` `(K,)` s, values `tau` `(K, 2N)`.
+
+    `interpolation` is `"linear"` (default) or `"zoh"` (zero-order hold: the last
+    sample at or before t). Outside `[t[0], t[-1]]` the end values are held.
+    """
+
+    t: jax.Array
+    tau: jax.Array
+    interpolation: str = dataclasses.field(default="linear", metadata=dict(static=True))
+
+    def __post_init__(self):
+        if self.interpolation not in ("linear", "zoh"):
+            raise ValueError(f"InputTable.interpolation must be 'linear' or 'zoh', got {self.interpolation!r}")
+
+    def __call__(self, t, q=None, qd=None):
+        if self.interpolation == "linear":
+            return jax.vmap(lambda column: jnp.interp(t, self.t, column), out_axes=-1)(self.tau.T)
+        index = jnp.clip(jnp.searchsorted(self.t, t, side="right") - 1, 0, self.t.shape[0] - 1)
+        return self.tau[index]
+
+
+def as_input_function(inputs, n_joints, dt, dtype) -> Callable:
+    """Normalise `inputs` to a function `tau(t, q, qd)`.
+
+    Accepts None (no input), a callable `(t, q, qd) -> (2N,)` (a controller or a
+    signal), an `InputTable`, or an array `(K, 2N)` of samples at `t = k dt`
+    (linear interpolation).
+    """
+    if inputs is None:
+        return lambda t, q, qd: jnp.zeros(n_joints, dtype)
+    if isinstance(inputs, InputTable):
+        return inputs
+    if callable(inputs):
+        return inputs
+    table = jnp.asarray(inputs, dtype)
+    if table.ndim != 2 or table.shape[1] != n_joints:
+        raise ValueError(f"inputs: expected an array of shape (K, {n_joints}), got {table.shape}")
+    return InputTable(jnp.arange(table.shape[0], dtype=dtype) * dt, table)
+
+
+def rk4_step(model, params, y, t, dt, tau_fn):
+    """One classical RK4 step of the packed state `y = [q, qd]`, shape `(4N,)`."""
+    n = y.shape[-1] // 2
+
+    def f(t_, y_):
+        q, qd = y_[:n], y_[n:]
+        return jnp.concatenate([qd, model.acceleration(params, q, qd, tau_fn(t_, q, qd))])
+
+    k1 = f(t, y)
+    k2 = f(t + 0.5 * dt, y + 0.5 * dt * k1)
+    k3 = f(t + 0.5 * dt, y + 0.5 * dt * k2)
+    k4 = f(t + dt, y + dt * k3)
+    return y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def _step_count(dt, t1, save_every):
+    if not (np.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt must be a positive number of seconds, got {dt}")
+    if not (np.isfinite(t1) and t1 >= 0):
+        raise ValueError(f"t1 must be a non-negative number of seconds, got {t1}")
+    if int(save_every) != save_every or save_every < 1:
+        raise ValueError(f"save_every must be a positive integer, got {save_every}")
+    n_steps = int(round(t1 / dt))
+    if abs(n_steps * dt - t1) > 1e-9 * max(1.0, abs(t1)):
+        raise ValueError(f"t1 = {t1} is not a whole number of steps dt = {dt}")
+    if n_steps % save_every:
+        raise ValueError(f"the {n_steps} steps are not a whole number of save intervals save_every = {save_every}")
+    return n_steps, n_steps // int(save_every)
+
+
+def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0):
+    """Roll the arm out from `(q0, qd0)` over `[t0, t0 + t1]` with fixed-step RK4.
+
+    **Arguments:**
+    - `model`, `params`: a `PCC` or `Paper2007` and its `Params`.
+    - `q0`, `qd0`: initial joint vector and rate, shape `(2N,)`; the dtype of `q0`
+      sets the precision.
+    - `inputs`: see `as_input_function` (None, `tau(t, q, qd)`, `InputTable`, array).
+    - `dt`: step, s; `t1`: duration, s (a whole number of steps); `save_every`:
+      steps between saved samples.
+
+    **Returns:** a `Trajectory` of `t1 / (dt save_every) + 1` samples, starting at t0.
+    A non-finite state or a section length <= 0 stops the rollout: `status` says
+    when and why, and later samples are NaN. jit-, vmap- and grad-compatible
+    (`dt`, `t1`, `save_every` are static); reverse mode stores one state per saved
+    sample and recomputes the steps in between (`jax.checkpoint`), so its memory is
+    bounded by the number of saves, not of steps.
+    """
+    model.check_params(params)
+    n_steps, n_saves = _step_count(dt, t1, save_every)
+    q0 = jnp.asarray(q0)
+    dtype = q0.dtype if jnp.issubdtype(q0.dtype, jnp.floating) else jnp.result_type(float)
+    q0 = q0.astype(dtype)
+    qd0 = jnp.asarray(qd0, dtype)
+    n_joints = 2 * model.n_sections
+    if q0.shape != (n_joints,) or qd0.shape != (n_joints,):
+        raise ValueError(f"q0 and qd0 must have shape ({n_joints},), got {q0.shape} and {qd0.shape}")
+    tau_fn = as_input_function(inputs, n_joints, dt, dtype)
+    dt_ = jnp.asarray(dt, dtype)
+    t0 = jnp.asarray(t0, dtype)
+
+    def step(carry, k):
+        y, code, fail_step = carry
+        t = t0 + k.astype(dtype) * dt_
+        y_new = rk4_step(model, params, y, t, dt_, tau_fn)
+        new_code = jnp.where(
+            ~jnp.all(jnp.isfinite(y_new)),
+            NONFINITE,
+            jnp.where(jnp.any(y_new[: model.n_sections] <= 0), NONPOSITIVE_LENGTH, OK),
+        )
+        failed_now = (code == OK) & (new_code != OK)
+        code = jnp.where(code == OK, new_code, code)
+        fail_step = jnp.where(failed_now, k, fail_step)
+        y_new = jnp.where(code == OK, y_new, jnp.nan)
+        return (y_new, code, fail_step), None
+
+    @jax.checkpoint
+    def save_interval(carry, i):
+        ks = i * save_every + jnp.arange(save_every, dtype=jnp.int32)
+        carry, _ = jax.lax.scan(step, carry, ks)
+        return carry, carry[0]
+
+    y0 = jnp.concatenate([q0, qd0])
+    init = (y0, jnp.asarray(OK, jnp.int32), jnp.asarray(-1, jnp.int32))
+    (_, code, fail_step), ys = jax.lax.scan(save_interval, init, jnp.arange(n_saves, dtype=jnp.int32))
+    ys = jnp.concatenate([y0[None], ys])
+    t = t0 + jnp.arange(n_saves + 1, dtype=dtype) * (dt_ * save_every)
+    q, qd = ys[:, :n_joints], ys[:, n_joints:]
+    tau = jax.vmap(tau_fn)(t, q, qd)
+    fail_time = jnp.where(code == OK, jnp.nan, t0 + (fail_step + 1).astype(dtype) * dt_)
+    return Trajectory(t=t, q=q, qd=qd, tau=tau, status=Status(code, fail_step, fail_time))
+
+
+def stiffness_matrix(model, params, q):
+    """Hessian of the potential energy at `q`, shape `(2N, 2N)`."""
+    return jax.hessian(lambda q_: model.potential_energy(params, q_))(q)
+
+
+def fastest_mode(model, params, q):
+    """Largest natural angular frequency (rad/s) of the arm linearised at `q`
+    (from `M^{-1} K`, damping ignored)."""
+    M = model.mass_matrix(params, q)
+    K = stiffness_matrix(model, params, q)
+    eig = jnp.linalg.eigvals(jnp.linalg.solve(M, K))
+    return jnp.sqrt(jnp.max(jnp.abs(eig)))
+
+
+def stable_dt(model, params, q, omega_dt=0.5):
+    """A step with `omega_max dt = omega_dt` at `q` (RK4 is stable below about 2.8;
+    0.5 keeps its error small). Outside jit; returns a Python float in s."""
+    return float(omega_dt / fastest_mode(model, params, jnp.asarray(q)))

@@ -1,0 +1,119 @@
+"""The interface both models share, and the generic dynamics built on it."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsoft import dynamics
+
+
+class EnergyTerms(NamedTuple):
+    """Potential energies, J: `gravity`, `bending`, `extension`."""
+
+    gravity: jax.Array
+    bending: jax.Array
+    extension: jax.Array
+
+    @property
+    def total(self):
+        return self.gravity + self.bending + self.extension
+
+
+def gauss_legendre_unit(n):
+    """Nodes and weights of n-point Gauss-Legendre quadrature on [0, 1]."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+@dataclasses.dataclass(frozen=True)
+class ContinuumModel:
+    """A planar N-section continuum arm, `q = [d_1..d_N, kappa_1..kappa_N]`.
+
+    Static structure only (section count, quadrature order): the model is hashable,
+    a pytree with no leaves, and safe to close over or pass through `jax.jit`.
+    Subclasses define `node_positions`, `node_masses`, `energy_terms`,
+    `generalized_gravity` and `elastic_forces`.
+    """
+
+    n_sections: int = 3
+    n_nodes: int = 8
+
+    def __post_init__(self):
+        if int(self.n_sections) < 1:
+            raise ValueError(f"n_sections must be >= 1, got {self.n_sections}")
+        if int(self.n_nodes) < 1:
+            raise ValueError(f"n_nodes must be >= 1, got {self.n_nodes}")
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        jax.tree_util.register_pytree_node(
+            cls, lambda m: ((), dataclasses.astuple(m)), lambda aux, _: cls(*aux)
+        )
+
+    # -- shared helpers ---------------------------------------------------------
+
+    def split(self, q):
+        """`(d, kappa)`, each shape `(N,)`."""
+        return q[..., : self.n_sections], q[..., self.n_sections :]
+
+    def quadrature(self, dtype):
+        lam, w = gauss_legendre_unit(self.n_nodes)
+        return jnp.asarray(lam, dtype), jnp.asarray(w, dtype)
+
+    def check_params(self, params):
+        if params.n_sections != self.n_sections:
+            raise ValueError(
+                f"{type(self).__name__}(n_sections={self.n_sections}) got Params for "
+                f"{params.n_sections} sections"
+            )
+
+    # -- energies and forces ----------------------------------------------------
+
+    def potential_energy(self, params, q):
+        """Total potential energy, J."""
+        return self.energy_terms(params, q).total
+
+    def potential_forces(self, params, q):
+        """`(G, B, E)` of the paper's eq. (28): gradients of the gravity, bending and
+        extension energies, each shape `(2N,)`."""
+        G = jax.grad(lambda q_: self.energy_terms(params, q_).gravity)(q)
+        B, E = self.elastic_forces(params, q)
+        return G, B, E
+
+    def mass_matrix(self, params, q):
+        """Generalized inertia `M(q)`, shape `(2N, 2N)`, symmetric positive definite."""
+        J = jax.jacfwd(self.node_positions)(q)
+        return dynamics.mass_matrix_from_nodes(self.node_masses(params, q), J)
+
+    def kinetic_energy(self, params, q, qd):
+        """`1/2 qd^T M(q) qd`, J."""
+        v = jax.jvp(self.node_positions, (q,), (qd,))[1]
+        return 0.5 * jnp.sum(self.node_masses(params, q) * jnp.sum(v * v, axis=-1))
+
+    def total_energy(self, params, q, qd):
+        return self.kinetic_energy(params, q, qd) + self.potential_energy(params, q)
+
+    def dynamics_terms(self, params, q, qd):
+        """`(M, N)` with `M qdd + N = tau`: `N = V qd + G + B + E + D qd`."""
+        J, a = dynamics.node_jacobians(self.node_positions, q, qd)
+        mu = self.node_masses(params, q)
+        dmu = self.node_mass_gradient(params, q)
+        M = dynamics.mass_matrix_from_nodes(mu, J)
+        B, E = self.elastic_forces(params, q)
+        G = self.generalized_gravity(params, q, mu, J)
+        N = dynamics.coriolis_from_nodes(mu, dmu, J, a, qd) + G + B + E + params.damping * qd
+        return M, N
+
+    def acceleration(self, params, q, qd, tau):
+        """`qdd` solving `M qdd + V qd + G + B + E + D qd = tau`, shape `(2N,)`."""
+        M, N = self.dynamics_terms(params, q, qd)
+        return dynamics.solve_spd(M, tau - N)
+
+    def node_mass_gradient(self, params, q):
+        """`d mu / dq`, or None where node masses do not depend on q."""
+        return None

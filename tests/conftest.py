@@ -1,0 +1,6 @@
+"""Accuracy tests run in float64 with strict rank promotion (as diffrax and equinox do)."""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_numpy_rank_promotion", "raise")
