@@ -9,3 +9,4 @@ from jaxsoft.models import EnergyTerms as EnergyTerms
 from jaxsoft.models import Paper2007 as Paper2007
 from jaxsoft.models import PCC as PCC
 from jaxsoft.params import Params as Params
+from jaxsoft.mc import montecarlo as montecarlo

@@ -1,0 +1,135 @@
+"""Streamed statistics over rollouts, in fixed memory and independent of the chunking.
+
+Samples arrive in *units* of `batch_size` consecutive samples (unit u holds samples
+`[u B, (u + 1) B)`). Per unit, on the host in float64:
+- count, mean and sum of squared deviations (two-pass), merged with Chan et al.'s
+  parallel formula along a fixed binary tree over unit indices (`Tree`), so the result
+  is bitwise the same whatever the chunk size, device count or process count;
+- per time and channel, a histogram over fixed edges (`n_bins` bins on `[lo, hi]` plus
+  an underflow and an overflow bin), and the exact min and max: integer counts and
+  extrema combine exactly in any order.
+
+Quantiles come from the histogram: the cumulative count is interpolated linearly inside
+the bin holding rank `q n`, with the exact min and max as the outer edges of the
+under- and overflow bins. The estimate lies in the same bin as the sample quantile
+`x_(ceil(q n))`, so inside `[lo, hi]` its error is at most one bin width
+`(hi - lo) / n_bins`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class Moments:
+    """Count `n` (int), `mean` and `m2` (sum of squared deviations), shape `(T, C)`."""
+
+    n: int
+    mean: np.ndarray
+    m2: np.ndarray
+
+    @classmethod
+    def of(cls, x):
+        """Moments of samples `x` `(b, T, C)` (float64, two-pass)."""
+        n = x.shape[0]
+        if n == 0:
+            return cls(0, np.zeros(x.shape[1:]), np.zeros(x.shape[1:]))
+        mean = x.sum(axis=0) / n
+        return cls(n, mean, ((x - mean) ** 2).sum(axis=0))
+
+    def merge(self, other):
+        """Chan, Golub and LeVeque's pairwise update (self holds the earlier samples)."""
+        if other.n == 0:
+            return self
+        if self.n == 0:
+            return other
+        n = self.n + other.n
+        delta = other.mean - self.mean
+        mean = self.mean + delta * (other.n / n)
+        m2 = self.m2 + other.m2 + delta**2 * (self.n * other.n / n)
+        return Moments(n, mean, m2)
+
+
+class Tree:
+    """Moments merged along the binary tree over unit indices: node `(level, start)`
+    covers units `[start, start + 2^level)` and is merged with its sibling as soon as both
+    are known. `push` units (or nodes) in increasing order; `stack` holds disjoint nodes."""
+
+    def __init__(self, stack=()):
+        self.stack = list(stack)  # [(level, start, Moments)]
+
+    def push(self, level, start, moments):
+        while self.stack:
+            top_level, top_start, top = self.stack[-1]
+            siblings = top_level == level and top_start % (2 << level) == 0 and top_start + (1 << level) == start
+            if not siblings:
+                break
+            self.stack.pop()
+            level, start, moments = level + 1, top_start, top.merge(moments)
+        self.stack.append((level, start, moments))
+
+    def total(self, shape):
+        total = Moments(0, np.zeros(shape), np.zeros(shape))
+        for _, _, moments in self.stack:
+            total = total.merge(moments)
+        return total
+
+    def to_arrays(self, shape):
+        """`(meta (S, 3) int64 [level, start, n], mean (S, T, C), m2 (S, T, C))`."""
+        meta = np.array([(lv, st, m.n) for lv, st, m in self.stack], np.int64).reshape(-1, 3)
+        mean = np.stack([m.mean for _, _, m in self.stack]) if self.stack else np.zeros((0, *shape))
+        m2 = np.stack([m.m2 for _, _, m in self.stack]) if self.stack else np.zeros((0, *shape))
+        return meta, mean, m2
+
+    @classmethod
+    def from_arrays(cls, meta, mean, m2):
+        return cls([(int(lv), int(st), Moments(int(n), mean[i], m2[i])) for i, (lv, st, n) in enumerate(meta)])
+
+
+def histogram_edges(x, n_bins):
+    """Edges `(lo, hi)` `(T, C)` from pilot samples `x` `(b, T, C)`: their range widened by a
+    quarter on each side (a constant channel gets a small range around its value)."""
+    if x.shape[0] == 0:
+        return np.full(x.shape[1:], -1.0), np.full(x.shape[1:], 1.0)
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    span = hi - lo
+    span = np.where(span > 0, span, np.maximum(1e-3 * np.abs(lo), 1e-9))
+    return lo - 0.25 * span, hi + 0.25 * span
+
+
+def bin_counts(x, lo, hi, n_bins):
+    """Counts `(T, C, n_bins + 2)` int64 of samples `x` `(b, T, C)`: bin 0 holds `x < lo`,
+    bin `n_bins + 1` holds `x >= hi`."""
+    b, T, C = x.shape
+    width = (hi - lo) / n_bins
+    index = np.floor((x - lo) / width).astype(np.int64) + 1
+    index = np.clip(index, 0, n_bins + 1)
+    flat = (np.arange(T * C, dtype=np.int64).reshape(T, C) * (n_bins + 2) + index).ravel()
+    return np.bincount(flat, minlength=T * C * (n_bins + 2)).reshape(T, C, n_bins + 2)
+
+
+def quantiles_from_histogram(counts, lo, hi, vmin, vmax, quantiles):
+    """Quantile estimates `(len(quantiles), T, C)` from histogram `counts` `(T, C, K + 2)`
+    with edges `lo`, `hi` and exact extrema `vmin`, `vmax` (see the module docstring)."""
+    n_bins = counts.shape[-1] - 2
+    frac = np.arange(n_bins + 1) / n_bins
+    inner = lo[..., None] + (hi - lo)[..., None] * frac  # (T, C, K + 1)
+    edges = np.concatenate([np.minimum(vmin, lo)[..., None], inner, np.maximum(vmax, hi)[..., None]], axis=-1)
+    cum = np.cumsum(counts, axis=-1)
+    n = cum[..., -1]
+    out = np.full((len(quantiles),) + counts.shape[:2], np.nan)
+    for k, q in enumerate(quantiles):
+        rank = q * n
+        # First bin whose cumulative count reaches the rank (at least one sample in it).
+        j = np.argmax(cum >= np.maximum(rank, 1e-300)[..., None], axis=-1)
+        below = np.where(j > 0, np.take_along_axis(cum, np.maximum(j - 1, 0)[..., None], -1)[..., 0], 0)
+        in_bin = np.take_along_axis(counts, j[..., None], -1)[..., 0]
+        left = np.take_along_axis(edges, j[..., None], -1)[..., 0]
+        right = np.take_along_axis(edges, (j + 1)[..., None], -1)[..., 0]
+        t = np.clip((rank - below) / np.maximum(in_bin, 1), 0.0, 1.0)
+        value = left + t * (right - left)
+        out[k] = np.clip(np.where(n > 0, value, np.nan), vmin, vmax)
+    return out

@@ -1,0 +1,64 @@
+"""The run folder of a Monte-Carlo run: per-process state (the completion record) and
+per-chunk trajectory files, every file written atomically (temp file + `os.replace`).
+
+- `state_p{p}of{P}.npz`: everything process p has finished: the histogram edges, the
+  merged statistics of its finished chunks and how many of its chunks are done. It is
+  rewritten after each chunk, so a chunk counts as finished only once its statistics are
+  in it; an interrupted chunk is recomputed on resume.
+- `trajectories/chunk_{k:06d}.npz`: the rollouts of chunk k (written before the state
+  records the chunk).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from jaxsoft.io import write_atomic
+
+
+def state_path(out, process, n_processes):
+    return Path(out) / f"state_p{process}of{n_processes}.npz"
+
+
+def trajectory_path(out, chunk):
+    return Path(out) / "trajectories" / f"chunk_{chunk:06d}.npz"
+
+
+def save_npz(path, arrays):
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    write_atomic(path, buffer.getvalue(), force=True)
+
+
+def save_state(path, fingerprint, arrays):
+    save_npz(path, dict(arrays, fingerprint=np.array(json.dumps(fingerprint, sort_keys=True))))
+
+
+def load_state(path, fingerprint):
+    """The arrays of a saved state; `ValueError` if it belongs to a different run."""
+    with np.load(path) as data:
+        saved = json.loads(str(data["fingerprint"]))
+        arrays = {k: data[k] for k in data.files if k != "fingerprint"}
+    if saved != fingerprint:
+        differ = sorted(k for k in set(saved) | set(fingerprint) if saved.get(k) != fingerprint.get(k))
+        raise ValueError(f"{path}: cannot resume, the saved run differs in {', '.join(differ)}")
+    return arrays
+
+
+def load_trajectories(out):
+    """All stored rollouts of a run folder, concatenated in sample order: `{name: array}`."""
+    files = sorted((Path(out) / "trajectories").glob("chunk_*.npz"))
+    if not files:
+        raise FileNotFoundError(f"{out}: no stored trajectories (run with store_trajectories=True)")
+    parts = []
+    for file in files:
+        with np.load(file) as data:
+            parts.append({k: data[k] for k in data.files})
+    merged = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "t"}
+    merged["t"] = parts[0]["t"]
+    order = np.argsort(merged["index"], kind="stable")
+    return {k: (v if k == "t" else v[order]) for k, v in merged.items()}
