@@ -24,6 +24,8 @@ _UNIT_BYTES = 64 * 2**20
 _MAX_BATCH = {"cpu": 256}
 _MAX_BATCH_ACCELERATOR = 8192
 _MAX_FAILED_LISTED = 20
+# Samples whose range sets the histogram edges.
+_PILOT_SAMPLES = 256
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,7 +48,8 @@ class MonteCarloResult:
     - `t` `(T,)` s; `channels`: names of the C channels (`d1..dN, kappa1..kappaN,
       tip_x, tip_z`); `mean`, `std` (sample std, ddof 1), `min`, `max` `(T, C)`;
     - `quantiles`: levels `(Q,)`, `quantile_values` `(Q, T, C)` (histogram estimates,
-      error at most `bin_width` `(T, C)` inside the histogram range, see `jaxsoft.mc.stats`);
+      error at most `bin_width` `(T, C)` inside the histogram range `[hist_lo, hist_hi]`
+      `(T, C)`, see `jaxsoft.mc.stats`);
     - `final_counts` `(C, n_bins + 2)` and `final_edges` `(C, n_bins + 3)`: the histogram at
       the last time (under/overflow bins bounded by the exact min and max);
     - `n_samples`, `n_ok`, `failures` (`{status name: count}`), `failed_samples` (the
@@ -66,6 +69,8 @@ class MonteCarloResult:
     quantiles: tuple
     quantile_values: np.ndarray
     bin_width: np.ndarray
+    hist_lo: np.ndarray
+    hist_hi: np.ndarray
     final_counts: np.ndarray
     final_edges: np.ndarray
     settings: dict
@@ -112,6 +117,8 @@ class MonteCarloResult:
             "quantiles": np.array(self.quantiles),
             "quantile_values": self.quantile_values,
             "bin_width": self.bin_width,
+            "hist_lo": self.hist_lo,
+            "hist_hi": self.hist_hi,
             "final_counts": self.final_counts,
             "final_edges": self.final_edges,
         }
@@ -300,13 +307,18 @@ def montecarlo(
 
     cached = {}
     if saved is None:
-        # Histogram edges from unit 0 (the same on every process and device count).
-        first_call = run_units(0)
-        if my_chunks.start == 0:
-            cached[0] = first_call
-        pilot = channels_of(first_call, slice(0, min(batch_size, n_samples)))
-        pilot = pilot[first_call["code"][: pilot.shape[0]] == OK]
-        del first_call
+        # Histogram edges from the first samples (the same on every process and device count);
+        # the calls this process would make anyway are kept for its chunks.
+        planned = {c for k in my_chunks for c in range(k * units_per_chunk, min((k + 1) * units_per_chunk, n_units), n_devices)}
+        n_pilot = min(n_samples, max(batch_size, _PILOT_SAMPLES))
+        pilot = []
+        for call_first in range(0, math.ceil(n_pilot / batch_size), n_devices):
+            outputs = run_units(call_first)
+            rows = slice(0, min(per_call, n_pilot - call_first * batch_size))
+            pilot.append(channels_of(outputs, rows)[outputs["code"][rows] == OK])
+            if call_first in planned:
+                cached[call_first] = outputs
+        pilot = np.concatenate(pilot)
         lo, hi = histogram_edges(pilot, n_bins)
         shape = (n_times, n_channels)
         counts = np.zeros(shape + (n_bins + 2,), np.int64)
@@ -413,6 +425,8 @@ def montecarlo(
         quantiles=quantiles,
         quantile_values=values,
         bin_width=(hi - lo) / n_bins,
+        hist_lo=lo,
+        hist_hi=hi,
         final_counts=counts[-1],
         final_edges=final_edges,
         settings=settings,

@@ -105,8 +105,8 @@ def bin_counts(x, lo, hi, n_bins):
     bin `n_bins + 1` holds `x >= hi`."""
     b, T, C = x.shape
     width = (hi - lo) / n_bins
-    index = np.floor((x - lo) / width).astype(np.int64) + 1
-    index = np.clip(index, 0, n_bins + 1)
+    # Clip before the cast: far outliers would overflow int64.
+    index = np.floor(np.clip((x - lo) / width, -1.0, n_bins)).astype(np.int64) + 1
     flat = (np.arange(T * C, dtype=np.int64).reshape(T, C) * (n_bins + 2) + index).ravel()
     return np.bincount(flat, minlength=T * C * (n_bins + 2)).reshape(T, C, n_bins + 2)
 

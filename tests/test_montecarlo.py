@@ -1,0 +1,265 @@
+"""Monte-Carlo rollouts: statistics against NumPy, determinism across chunk sizes, device
+counts and processes, resume after an interruption, sampling and input validation."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsoft as js
+from jaxsoft import mc
+from jaxsoft.control import ComputedTorque
+from jaxsoft.mc.sampling import draw_sample, normalize_inputs, normalize_param_dists
+from jaxsoft.mc.stats import Moments, Tree, bin_counts, histogram_edges, quantiles_from_histogram
+
+
+def _random_pull(key, params):
+    """A constant axial force drawn per sample, N: the strongest pulls collapse the section."""
+    force = jax.random.uniform(key, (), minval=-250.0, maxval=50.0)
+    return lambda t, q, qd: jnp.stack([force, jnp.zeros_like(force)])
+
+
+# A small, cheap arm: one section, short rollouts; some samples collapse (status 2).
+MODEL = js.PCC(1, n_nodes=2)
+PARAMS = js.Params(mass=0.1, kb=0.05, ke=50.0, rest_length=[0.3], damping=0.1)
+RUN = dict(
+    n_samples=40,
+    seed=3,
+    param_dists={"kb": {"dist": "lognormal", "sigma": 0.2}, "ke": {"dist": "uniform", "low": 30.0, "high": 60.0}},
+    q0=[0.3, 0.5],
+    q0_dist=mc.Normal(std=[0.01, 0.2]),
+    dt=1e-3,
+    t1=0.02,
+    save_every=2,
+    batch_size=8,
+    inputs=mc.PerSample(_random_pull),
+)
+
+# The same run in a fresh interpreter: one of several processes, or with forced devices.
+WORKER = """
+import json, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+args = json.loads(sys.argv[1])
+if args["n_processes"] > 1:
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(args["coordinator"], num_processes=args["n_processes"], process_id=args["process_id"])
+import numpy as np
+import jaxsoft as js
+from jaxsoft import mc
+sys.path.insert(0, args["tests"])
+from test_montecarlo import MODEL, PARAMS, RUN
+result = js.montecarlo(MODEL, PARAMS, chunk_size=8, **RUN)
+assert result.settings["n_devices"] == args["n_devices"] and result.settings["n_processes"] == args["n_processes"]
+np.savez(args["path"] + f".{jax.process_index()}.npz", **result.arrays())
+"""
+
+
+def assert_same_statistics(a, b):
+    for name, value in a.arrays().items():
+        np.testing.assert_array_equal(value, b[name], err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reference")
+    return out, js.montecarlo(MODEL, PARAMS, chunk_size=8, out=out, store_trajectories=True, **RUN)
+
+
+def test_statistics_match_numpy_over_stored_trajectories(reference):
+    out, result = reference
+    stored = mc.load_trajectories(out)
+    np.testing.assert_array_equal(stored["index"], np.arange(40))
+    ok = stored["code"] == 0
+    assert 0 < ok.sum() < 40, "the run should mix successes and collapses"
+    assert result.n_ok == ok.sum() and result.failures["nonpositive_length"] == (stored["code"] == 2).sum()
+    assert result.failed_samples == tuple(np.flatnonzero(~ok)[:20])
+    x = np.concatenate([stored["q"], stored["tip"]], axis=-1)[ok]
+    np.testing.assert_allclose(result.mean, x.mean(axis=0), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(result.std, x.std(axis=0, ddof=1), rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(result.min, x.min(axis=0))
+    np.testing.assert_array_equal(result.max, x.max(axis=0))
+    for level in result.quantiles:
+        exact = np.quantile(x, level, axis=0, method="inverted_cdf")
+        inside = (exact >= result.hist_lo) & (exact < result.hist_hi)
+        assert inside.mean() > 0.8, level
+        error = np.abs(result.quantile(level) - exact)
+        assert np.all(error[inside] <= result.bin_width[inside] * (1 + 1e-9)), level
+    np.testing.assert_array_equal(result.final_counts.sum(axis=-1), ok.sum())
+    # Sampled parameters: kb log-normal around the base, ke inside its bounds, others fixed.
+    assert np.all((stored["param_ke"] >= 30.0) & (stored["param_ke"] < 60.0))
+    np.testing.assert_array_equal(stored["param_mass"], 0.1)
+    assert 0.1 < np.log(stored["param_kb"] / 0.05).std() < 0.3
+
+
+def test_chunk_size_does_not_change_statistics(reference):
+    _, result = reference
+    assert_same_statistics(js.montecarlo(MODEL, PARAMS, chunk_size=24, **RUN), result.arrays())
+
+
+def test_resume_after_interruption_gives_the_uninterrupted_result(reference, tmp_path):
+    _, result = reference
+    seen = []
+
+    def stop_after_two(info):
+        seen.append(info.chunks_done)
+        if info.chunks_done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        js.montecarlo(MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, progress=stop_after_two, **RUN)
+    assert sorted(p.name for p in (tmp_path / "trajectories").iterdir()) == ["chunk_000000.npz", "chunk_000001.npz"]
+    with pytest.raises(FileExistsError):
+        js.montecarlo(MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, **RUN)
+    with pytest.raises(ValueError, match="seed"):
+        js.montecarlo(MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, resume=True, **(RUN | {"seed": 4}))
+    resumed = js.montecarlo(
+        MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, resume=True, progress=seen.append, **RUN
+    )
+    assert [p.chunks_done for p in seen[2:]] == [3, 4, 5]
+    assert_same_statistics(resumed, result.arrays())
+    assert len(list((tmp_path / "trajectories").iterdir())) == 5
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _run_workers(tmp_path, n_processes, n_devices):
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n_devices}", JAX_PLATFORMS="cpu")
+    coordinator = f"127.0.0.1:{_free_port()}"
+    workers = []
+    for process_id in range(n_processes):
+        args = dict(
+            path=str(tmp_path / "result"), n_processes=n_processes, process_id=process_id, n_devices=n_devices,
+            coordinator=coordinator, tests=os.path.dirname(__file__),
+        )  # fmt: skip
+        workers.append(subprocess.Popen([sys.executable, "-c", WORKER, json.dumps(args)], env=env, stderr=subprocess.PIPE, text=True))
+    for worker in workers:
+        _, err = worker.communicate(timeout=120)
+        assert worker.returncode == 0, err[-3000:]
+    return [np.load(tmp_path / f"result.{p}.npz") for p in range(n_processes)]
+
+
+def test_four_devices_give_identical_statistics(reference, tmp_path):
+    _, result = reference
+    (four,) = _run_workers(tmp_path, n_processes=1, n_devices=4)
+    assert_same_statistics(result, four)
+
+
+def test_two_processes_give_identical_statistics(reference, tmp_path):
+    _, result = reference
+    for partial in _run_workers(tmp_path, n_processes=2, n_devices=1):
+        assert_same_statistics(result, partial)
+
+
+def test_controller_from_sampled_params_cancels_their_spread():
+    # Computed torque with the sample's own params: e'' + e' + 100 e = 0 whatever the
+    # params (MODEL.md section 4), so every rollout follows the same analytic path.
+    q_d = jnp.array([0.32, 1.0])
+    q0 = np.array([0.3, 0.5])
+    controller = mc.PerSample(lambda key, p: ComputedTorque(MODEL, p, lambda t: q_d, Kp=100.0, Kv=1.0))
+    result = js.montecarlo(
+        MODEL, PARAMS, n_samples=16, dt=1e-3, t1=0.1, save_every=10, batch_size=16, q0=q0, inputs=controller,
+        param_dists={"kb": mc.LogNormal(0.5), "mass": mc.Uniform(0.05, 0.2)}, n_bins=64,
+    )  # fmt: skip
+    t = result.t[:, None]
+    w = np.sqrt(99.75)
+    e0 = np.asarray(q_d) - q0
+    e = np.exp(-t / 2) * (e0 * np.cos(w * t) + e0 / 2 / w * np.sin(w * t))
+    assert result.n_ok == 16
+    np.testing.assert_allclose(result.mean[:, :2], np.asarray(q_d) - e, atol=1e-8)
+    assert np.all(result.std[:, :2] < 1e-8)
+
+
+def test_tree_merge_is_exact_and_split_invariant():
+    rng = np.random.default_rng(0)
+    units = [rng.normal(3.0, 2.0, size=(n, 4, 3)) for n in [8] * 10 + [5]]
+    single = Tree()
+    for u, x in enumerate(units):
+        single.push(0, u, Moments.of(x))
+    total = single.total((4, 3))
+    everything = np.concatenate(units)
+    np.testing.assert_allclose(total.mean, everything.mean(axis=0), rtol=1e-14)
+    np.testing.assert_allclose(total.m2, ((everything - everything.mean(axis=0)) ** 2).sum(axis=0), rtol=1e-12)
+    # Two "processes" over units [0, 3) and [3, 11), merged afterwards: bitwise the same.
+    parts = [Tree(), Tree()]
+    for u, x in enumerate(units):
+        parts[u >= 3].push(0, u, Moments.of(x))
+    merged = Tree()
+    for part in parts:
+        for level, start, moments in part.stack:
+            merged.push(level, start, moments)
+    split = merged.total((4, 3))
+    np.testing.assert_array_equal(split.mean, total.mean)
+    np.testing.assert_array_equal(split.m2, total.m2)
+
+
+def test_histogram_quantiles_within_one_bin_of_the_sample_quantile():
+    rng = np.random.default_rng(1)
+    pilot = rng.lognormal(size=(64, 3, 2))
+    x = rng.lognormal(size=(2000, 3, 2))  # wider than the pilot: under/overflow bins used
+    lo, hi = histogram_edges(pilot, 200)
+    counts = bin_counts(x, lo, hi, 200)
+    levels = (0.0, 0.01, 0.1, 0.5, 0.9, 1.0)
+    estimate = quantiles_from_histogram(counts, lo, hi, x.min(axis=0), x.max(axis=0), levels)
+    width = (hi - lo) / 200
+    for k, level in enumerate(levels):
+        exact = np.quantile(x, level, axis=0, method="inverted_cdf")
+        inside = (exact >= lo) & (exact < hi)
+        assert np.all(np.abs(estimate[k] - exact)[inside] <= width[inside] * (1 + 1e-9)), level
+    np.testing.assert_array_equal(estimate[0], x.min(axis=0))
+    np.testing.assert_array_equal(estimate[-1], x.max(axis=0))
+
+
+def test_posterior_draws_follow_the_fitted_covariance(tmp_path):
+    estimate = np.log([0.05, 50.0])
+    covariance = np.array([[0.04, 0.012], [0.012, 0.01]])
+    path = tmp_path / "params.json"
+    path.write_text(json.dumps(dict(free=["kb", "ke[0]"], estimate=estimate.tolist(), covariance=covariance.tolist())))
+    dists = normalize_param_dists(mc.Posterior.load(path, n_sections=1))
+    inputs = normalize_inputs(None)
+    draw = jax.vmap(
+        lambda i: draw_sample(jax.random.key(0), i, PARAMS, dists, jnp.zeros(2), jnp.zeros(2), None, None, inputs, jnp.float64)[0]
+    )
+    params = draw(jnp.arange(4000))
+    z = np.log(np.stack([params.kb[:, 0], params.ke[:, 0]], axis=1))
+    assert np.all(np.abs(z.mean(axis=0) - estimate) < 4 * np.sqrt(np.diag(covariance) / 4000))
+    np.testing.assert_allclose(np.cov(z.T), covariance, rtol=0.1)
+    np.testing.assert_array_equal(params.mass, 0.1)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"param_dists": {"stiffness": mc.Normal(0.1)}}, "unknown parameter 'stiffness'"),
+        ({"param_dists": {"kb": {"dist": "gamma"}}}, "'dist' must be one of"),
+        ({"quantiles": (0.5, 1.5)}, r"quantiles must lie in \[0, 1\]"),
+        ({"n_samples": 0}, "n_samples must be a positive integer"),
+        ({"resume": True}, "need a run folder"),
+        ({"q0": [0.3, 0.5, 0.1]}, r"q0 and qd0 must have shape \(2,\)"),
+        ({"t1": 0.0205}, "not a whole number of steps"),
+        ({"chunk_size": 12}, "must be a multiple of batch_size"),
+    ],
+)
+def test_bad_input_names_the_problem(change, message):
+    with pytest.raises(ValueError, match=message):
+        js.montecarlo(MODEL, PARAMS, **(RUN | change))
+
+
+def test_bad_posterior_file_names_the_problem(tmp_path):
+    path = tmp_path / "params.json"
+    path.write_text(json.dumps(dict(free=["kb"], estimate=[0.0, 1.0], covariance=[[1.0]])))
+    with pytest.raises(ValueError, match="params.json.*estimate of shape"):
+        mc.Posterior.load(path, n_sections=1)
+    path.write_text(json.dumps(dict(free=["kb[3]"], estimate=[0.0], covariance=[[1.0]])))
+    with pytest.raises(ValueError, match="out of range"):
+        mc.Posterior.load(path, n_sections=1)
