@@ -224,7 +224,8 @@ def test_posterior_draws_follow_the_fitted_covariance(tmp_path):
     estimate = np.log([0.05, 50.0])
     covariance = np.array([[0.04, 0.012], [0.012, 0.01]])
     path = tmp_path / "params.json"
-    path.write_text(json.dumps(dict(free=["kb", "ke[0]"], estimate=estimate.tolist(), covariance=covariance.tolist())))
+    fitted = dict(mass=[0.1], kb=[0.05], ke=[50.0], rest_length=[0.3], damping=[0.0, 0.0], gravity=9.81)
+    path.write_text(json.dumps(fitted | dict(free=["kb", "ke[1]"], covariance_log=covariance.tolist())))
     dists = normalize_param_dists(mc.Posterior.load(path, n_sections=1))
     inputs = normalize_inputs(None)
     draw = jax.vmap(
@@ -235,6 +236,7 @@ def test_posterior_draws_follow_the_fitted_covariance(tmp_path):
     assert np.all(np.abs(z.mean(axis=0) - estimate) < 4 * np.sqrt(np.diag(covariance) / 4000))
     np.testing.assert_allclose(np.cov(z.T), covariance, rtol=0.1)
     np.testing.assert_array_equal(params.mass, 0.1)
+    np.testing.assert_array_equal(params.damping, 0.0)  # from the file, not the run's base (0.1)
 
 
 @pytest.mark.parametrize(
@@ -257,9 +259,9 @@ def test_bad_input_names_the_problem(change, message):
 
 def test_bad_posterior_file_names_the_problem(tmp_path):
     path = tmp_path / "params.json"
-    path.write_text(json.dumps(dict(free=["kb"], estimate=[0.0, 1.0], covariance=[[1.0]])))
+    path.write_text(json.dumps(dict(free=["kb"], estimate_log=[0.0, 1.0], covariance_log=[[1.0]])))
     with pytest.raises(ValueError, match="params.json.*estimate of shape"):
         mc.Posterior.load(path, n_sections=1)
-    path.write_text(json.dumps(dict(free=["kb[3]"], estimate=[0.0], covariance=[[1.0]])))
+    path.write_text(json.dumps(dict(free=["kb[2]"], estimate_log=[0.0], covariance_log=[[1.0]])))
     with pytest.raises(ValueError, match="out of range"):
         mc.Posterior.load(path, n_sections=1)

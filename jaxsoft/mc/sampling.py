@@ -3,15 +3,15 @@
 Every draw takes its own key: sample `i` uses `jax.random.fold_in(key, i)`, and each
 quantity folds in a fixed tag, so samples never depend on the chunking or the devices.
 
-Fitted covariance files (`Posterior.load`): JSON with
-- `free`: names of the free entries, `"field"` (every entry of a `Params` field) or
-  `"field[i]"` (entry i, zero-based), e.g. `["kb[0]", "kb[1]", "ke"]`; a whole-field name
-  stands for all its entries, in order;
-- `estimate`: the estimate of the free entries, in `space` (one number per entry);
-- `covariance`: its covariance, square, same order and space;
-- `space`: `"log"` (natural log of the physical value, the default) or `"linear"`;
-- optionally `params`: the fitted `Params` fields (`{"kb": [...], ...}`), used as the base
-  for the entries that are not free.
+Fitted covariance files (`Posterior.load`), JSON in the layout of `jaxsoft identify`'s
+params file (`FitResult.params_dict`), with two more keys:
+- the `Params` fields at the top level (`"kb": [...]`, ...): the estimate, in SI units;
+- `free`: labels of the fitted entries as `FitResult.labels` writes them, `"kb[1]"`
+  (one-based) or a whole field `"kb"` (all its entries, in order);
+- `covariance_log`: `(P, P)` covariance of the natural logs of those entries
+  (`FitResult.covariance_log`), in the order of `free`;
+- optionally `estimate_log`: the logs of the estimate (default: from the fields).
+Draws are `exp(log estimate + L z)`, `L L^T = covariance_log`: positive by construction.
 """
 
 from __future__ import annotations
@@ -103,36 +103,36 @@ def distribution(spec):
         raise ValueError(f"distribution {kind!r}: {error}") from None
 
 
-_ENTRY = re.compile(r"^([a-z_]+)(?:\[(\d+)\])?$")
+_LABEL = re.compile(r"^([a-z_]+)(?:\[(\d+)\])?$")
 
 
 @dataclasses.dataclass(frozen=True)
 class Posterior:
-    """A multivariate normal over chosen `Params` entries (a fitted estimate and its
-    covariance, e.g. from `jaxsoft identify`), in log space or linear space.
+    """A log-normal over chosen `Params` entries: a fitted estimate and its log-space
+    covariance (e.g. from `jaxsoft identify`).
 
-    `entries`: tuple of `(field, index)`; `estimate` `(K,)`; `covariance` `(K, K)`;
-    `space`: `"log"` or `"linear"`; `params`: optional fitted `Params` for the other entries.
+    `entries`: tuple of `(field, index)` (zero-based index); `estimate_log` `(K,)`;
+    `covariance_log` `(K, K)`; `params`: the fitted `Params` (base of the other entries),
+    or None to use the run's base params.
     """
 
     entries: tuple
-    estimate: np.ndarray
-    covariance: np.ndarray
-    space: str = "log"
+    estimate_log: np.ndarray
+    covariance_log: np.ndarray
     params: Params | None = None
 
     def __post_init__(self):
         k = len(self.entries)
-        if np.shape(self.estimate) != (k,) or np.shape(self.covariance) != (k, k):
+        if np.shape(self.estimate_log) != (k,) or np.shape(self.covariance_log) != (k, k):
             raise ValueError(
                 f"Posterior: {k} free entries need an estimate of shape ({k},) and a covariance of shape "
-                f"({k}, {k}), got {np.shape(self.estimate)} and {np.shape(self.covariance)}"
+                f"({k}, {k}), got {np.shape(self.estimate_log)} and {np.shape(self.covariance_log)}"
             )
-        if self.space not in ("log", "linear"):
-            raise ValueError(f"Posterior: space must be 'log' or 'linear', got {self.space!r}")
-        cov = np.asarray(self.covariance, float)
-        if not np.allclose(cov, cov.T, rtol=1e-10, atol=0) or np.linalg.eigvalsh(cov).min() < -1e-12 * abs(cov).max():
-            raise ValueError("Posterior: the covariance must be symmetric positive semi-definite")
+        cov = np.asarray(self.covariance_log, float)
+        if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, rtol=1e-10, atol=0):
+            raise ValueError("Posterior: the covariance must be finite and symmetric")
+        if np.linalg.eigvalsh(cov).min() < -1e-12 * max(abs(cov).max(), 1e-300):
+            raise ValueError("Posterior: the covariance must be positive semi-definite")
 
     @classmethod
     def load(cls, path, n_sections):
@@ -140,41 +140,46 @@ class Posterior:
         path = Path(path)
         try:
             data = json.loads(path.read_text())
-            names, estimate, covariance = data["free"], data["estimate"], data["covariance"]
-        except FileNotFoundError:
-            raise
+            labels, covariance = data["free"], data["covariance_log"]
         except (json.JSONDecodeError, KeyError, TypeError) as error:
-            raise ValueError(f"{path}: not a fitted covariance file (needs 'free', 'estimate', 'covariance'): {error}") from None
+            raise ValueError(f"{path}: not a fitted covariance file (needs 'free' and 'covariance_log'): {error}") from None
         entries = []
-        for name in names:
-            match = _ENTRY.match(str(name))
-            if match is None or match.group(1) not in _FIELDS:
-                raise ValueError(f"{path}: free entry {name!r} is not 'field' or 'field[i]' with field in {_FIELDS}")
+        for label in labels:
+            match = _LABEL.match(str(label))
+            if match is None or match.group(1) not in _FIELDS or match.group(1) == "gravity":
+                raise ValueError(f"{path}: free entry {label!r} is not 'field' or 'field[i]' (i from 1), field a Params field")
             field, index = match.group(1), match.group(2)
-            size = {"damping": 2 * n_sections, "gravity": 1}.get(field, n_sections)
-            indices = range(size) if index is None else [int(index)]
+            size = 2 * n_sections if field == "damping" else n_sections
+            indices = range(size) if index is None else [int(index) - 1]
             for i in indices:
-                if i >= size:
-                    raise ValueError(f"{path}: free entry {name!r} is out of range for {n_sections} sections")
+                if not 0 <= i < size:
+                    raise ValueError(f"{path}: free entry {label!r} is out of range for {n_sections} sections")
                 entries.append((field, i))
-        params = Params(**data["params"]) if "params" in data else None
+        fields = {name: data[name] for name in _FIELDS if name in data}
         try:
-            return cls(tuple(entries), np.asarray(estimate, float), np.asarray(covariance, float), data.get("space", "log"), params)
+            params = Params(**fields) if {"mass", "kb", "ke", "rest_length"} <= set(fields) else None
+            if "estimate_log" in data:
+                estimate = np.asarray(data["estimate_log"], float)
+            elif params is not None:
+                estimate = np.log([float(np.asarray(getattr(params, f))[i]) for f, i in entries])
+            else:
+                raise ValueError("needs 'estimate_log' or the fitted Params fields (mass, kb, ke, rest_length)")
+            return cls(tuple(entries), estimate, np.asarray(covariance, float), params)
         except ValueError as error:
             raise ValueError(f"{path}: {error}") from None
 
     def sample(self, key, base: Params, dtype) -> dict:
-        """Drawn values of the fields it touches, `{field: array}` (full field shapes)."""
+        """`{field: array}`: every field of the fitted `params` if given (free entries drawn),
+        else only the fields with free entries."""
         base = self.params.astype(dtype) if self.params is not None else base
         # Cholesky of a PSD matrix with a tiny jitter, computed once on the host.
-        cov = np.asarray(self.covariance, float)
-        chol = np.linalg.cholesky(cov + 1e-14 * np.trace(cov) / len(cov) * np.eye(len(cov)))
-        z = jnp.asarray(self.estimate, dtype) + jnp.asarray(chol, dtype) @ jax.random.normal(key, (len(self.entries),), dtype)
-        values = jnp.exp(z) if self.space == "log" else z
-        out = {}
+        cov = np.asarray(self.covariance_log, float)
+        chol = np.linalg.cholesky(cov + 1e-14 * max(np.trace(cov), 1e-300) / len(cov) * np.eye(len(cov)))
+        z = jnp.asarray(self.estimate_log, dtype) + jnp.asarray(chol, dtype) @ jax.random.normal(key, (len(self.entries),), dtype)
+        values = jnp.exp(z)
+        out = {} if self.params is None else {name: getattr(base, name) for name in _FIELDS}
         for k, (field, i) in enumerate(self.entries):
-            current = out.get(field, jnp.asarray(getattr(base, field), dtype))
-            out[field] = current.at[i].set(values[k]) if current.ndim else values[k]
+            out[field] = out.get(field, jnp.asarray(getattr(base, field), dtype)).at[i].set(values[k])
         return out
 
 
@@ -232,7 +237,8 @@ def draw_sample(key, index, base_params, param_dists, q0, qd0, q0_dist, qd0_dist
     key = jax.random.fold_in(key, index)
     sub = lambda tag: jax.random.fold_in(key, _TAGS[tag])  # noqa: E731
     fields = {name: jnp.asarray(getattr(base_params, name), dtype) for name in _FIELDS}
-    for tag, name, dist in param_dists:
+    # A posterior may set every field from its fitted params: apply it before the others.
+    for tag, name, dist in sorted(param_dists, key=lambda item: item[1] is not None):
         if name is None:
             fields.update(dist.sample(sub(tag), base_params, dtype))
         else:
