@@ -1,0 +1,84 @@
+"""Which parameters are fitted, and their log-space vector (positivity by construction)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsoft.params import Params
+
+FITTABLE = ("mass", "kb", "ke", "rest_length", "damping")
+
+
+def field_size(name, n_sections):
+    """Entries of a `Params` field: 2N for `damping`, N otherwise."""
+    return 2 * n_sections if name == "damping" else n_sections
+
+
+@dataclasses.dataclass(frozen=True)
+class FreeSet:
+    """The free `Params` fields (static, hashable): `theta = log(values)`, concatenated
+    in the order of `names`, each field with all its entries."""
+
+    names: tuple
+    n_sections: int
+
+    def __post_init__(self):
+        unknown = [name for name in self.names if name not in FITTABLE]
+        if unknown:
+            raise ValueError(f"cannot fit {unknown}: free parameters are chosen from {FITTABLE}")
+        if len(set(self.names)) != len(self.names) or not self.names:
+            raise ValueError(f"free parameters must be distinct and not empty, got {self.names}")
+
+    @property
+    def size(self) -> int:
+        return sum(field_size(name, self.n_sections) for name in self.names)
+
+    def slices(self):
+        """`{name: slice}` into theta."""
+        out, start = {}, 0
+        for name in self.names:
+            stop = start + field_size(name, self.n_sections)
+            out[name] = slice(start, stop)
+            start = stop
+        return out
+
+    def labels(self):
+        """One label per entry of theta, e.g. `kb[1]`, `damping[4]` (1-based)."""
+        return [f"{name}[{i + 1}]" for name in self.names for i in range(field_size(name, self.n_sections))]
+
+    def pack(self, params):
+        """`log` of the free fields, shape `(size,)` (numpy). Raises if any is <= 0."""
+        parts = []
+        for name in self.names:
+            value = np.asarray(getattr(params, name), dtype=float)
+            if np.any(value <= 0) or not np.all(np.isfinite(value)):
+                raise ValueError(f"free parameter {name} must start positive and finite, got {value}")
+            parts.append(np.log(value))
+        return np.concatenate(parts)
+
+    def unpack(self, theta, base):
+        """`base` with the free fields set to `exp(theta)` (traceable under jit)."""
+        leaves, treedef = jax.tree_util.tree_flatten(base)
+        fields = dict(zip(("mass", "kb", "ke", "rest_length", "damping", "gravity"), leaves))
+        for name, part in self.slices().items():
+            fields[name] = jnp.exp(theta[part])
+        order = ("mass", "kb", "ke", "rest_length", "damping", "gravity")
+        return jax.tree_util.tree_unflatten(treedef, [fields[name] for name in order])
+
+
+def as_params(value, template):
+    """A `Params` from a `Params`, a dict of fields (merged into `template`) or None."""
+    if value is None:
+        return template
+    if isinstance(value, Params):
+        return value
+    if isinstance(value, dict):
+        unknown = set(value) - set(FITTABLE) - {"gravity"}
+        if unknown:
+            raise ValueError(f"unknown parameter names {sorted(unknown)}; expected fields of Params")
+        return template.replace(**value)
+    raise ValueError(f"expected Params or a dict of fields, got {type(value).__name__}")

@@ -1,0 +1,69 @@
+"""Gauss-Newton uncertainty: covariance, standard errors, intervals, identifiability."""
+
+from __future__ import annotations
+
+import numpy as np
+
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+IDENTIFIABILITY_RATIO = 1e-8  # eigenvalue ratio of the scaled information matrix
+CORRELATION_WARNING = 0.99
+
+
+def reduced_information(H, n_theta):
+    """Information on theta with the nuisance unknowns (segment states) eliminated:
+    the Schur complement `Htt - Hty Hyy^-1 Hyt`, shape `(P, P)`."""
+    if H.shape[0] == n_theta:
+        return H
+    Htt, Hty, Hyy = H[:n_theta, :n_theta], H[:n_theta, n_theta:], H[n_theta:, n_theta:]
+    return Htt - Hty @ np.linalg.lstsq(Hyy, Hty.T, rcond=None)[0]
+
+
+def summarize(theta, H, cost, n_residuals, labels):
+    """Covariance of theta = log(values) and derived statistics.
+
+    **Arguments:** `theta` `(P,)`; `H` Gauss-Newton matrix of all unknowns (theta first);
+    `cost` the weighted sum of squares; `n_residuals`; `labels` `(P,)` names.
+
+    **Returns:** dict: `residual_variance` (cost / dof), `covariance_log` `(P, P)`,
+    `value`, `std_error` (delta method), `ci95_low`, `ci95_high` (exp of the log-space
+    interval), `correlation` `(P, P)`, `warnings` (identifiability).
+    """
+    P = theta.size
+    dof = max(n_residuals - H.shape[0], 1)
+    variance = cost / dof
+    info = reduced_information(H, P)
+    scale = np.sqrt(np.maximum(np.diag(info), 1e-300))
+    scaled = info / np.outer(scale, scale)
+    eigval, eigvec = np.linalg.eigh(scaled)
+    warnings = []
+    weak = eigval < IDENTIFIABILITY_RATIO * eigval[-1]
+    for k in np.flatnonzero(weak):
+        v = eigvec[:, k]
+        top = np.argsort(-np.abs(v))[:4]
+        names = [f"{'+' if v[j] > 0 else '-'}{labels[j]}" for j in top if abs(v[j]) > 0.2]
+        warnings.append(
+            f"not identifiable from these data: the combination ({' '.join(names)}) in log-space "
+            f"(scaled eigenvalue {eigval[k] / eigval[-1]:.1e})"
+        )
+    inv = np.linalg.pinv(scaled, rcond=IDENTIFIABILITY_RATIO)
+    covariance_log = variance * inv / np.outer(scale, scale)
+    std_log = np.sqrt(np.maximum(np.diag(covariance_log), 0.0))
+    correlation = covariance_log / np.outer(np.maximum(std_log, 1e-300), np.maximum(std_log, 1e-300))
+    for i in range(P):
+        for j in range(i + 1, P):
+            if abs(correlation[i, j]) > CORRELATION_WARNING and not weak.any():
+                warnings.append(
+                    f"{labels[i]} and {labels[j]} are nearly confounded (correlation {correlation[i, j]:+.3f})"
+                )
+    value = np.exp(theta)
+    return {
+        "residual_variance": float(variance),
+        "dof": int(dof),
+        "covariance_log": covariance_log,
+        "value": value,
+        "std_error": value * std_log,
+        "ci95_low": np.exp(theta - Z95 * std_log),
+        "ci95_high": np.exp(theta + Z95 * std_log),
+        "correlation": correlation,
+        "warnings": warnings,
+    }
