@@ -195,6 +195,7 @@ def montecarlo(
     overwrite=False,
     progress=None,
     dtype=None,
+    describe=None,
 ) -> MonteCarloResult:
     """Roll out `n_samples` sampled arms with `simulate` and return streamed statistics.
 
@@ -219,6 +220,8 @@ def montecarlo(
     - `progress`: called with a `Progress` after each chunk (raising stops the run; a
       run folder keeps the finished chunks).
     - `dtype`: float dtype of the rollouts (default: that of `q0`, else of the params).
+    - `describe`: JSON-ready description of what the arguments cannot show (e.g. the
+      run file behind a signal), stored with the checkpoints: a resume must match it.
 
     Under `jax.distributed`, each process takes a contiguous share of the chunks on its
     own devices and every process returns the combined result.
@@ -295,7 +298,7 @@ def montecarlo(
         "model": repr(model), "base_params": _describe({f: getattr(base_params, f) for f in _FIELDS}),
         "param_dists": _describe(param_dists), "q0": _describe(q0), "qd0": _describe(qd0),
         "q0_dist": _describe(q0_dist), "qd0_dist": _describe(qd0_dist), "inputs": _describe(inputs),
-        "store_trajectories": bool(store_trajectories), "n_processes": n_processes,
+        "store_trajectories": bool(store_trajectories), "n_processes": n_processes, "describe": _describe(describe),
     }  # fmt: skip
     state_file = storage.state_path(out, process, n_processes) if out is not None else None
     saved = None
@@ -305,6 +308,7 @@ def montecarlo(
         elif not overwrite:
             raise FileExistsError(f"{out} holds a Monte-Carlo run: resume it, or choose another folder, or overwrite")
 
+    start = time.perf_counter()  # the pilot's calls are part of the chunks' work
     cached = {}
     if saved is None:
         # Histogram edges from the first samples (the same on every process and device count);
@@ -331,7 +335,6 @@ def montecarlo(
         failures, failed, done = saved["failures"], saved["failed"], int(saved["done"])
         tree = Tree.from_arrays(saved["tree_meta"], saved["tree_mean"], saved["tree_m2"])
 
-    start = time.perf_counter()
     fresh_samples = 0
     for position, chunk in enumerate(my_chunks):
         if position < done:
