@@ -28,18 +28,21 @@ def _random_pull(key, params):
 # A small, cheap arm: one section, short rollouts; some samples collapse (status 2).
 MODEL = js.PCC(1, n_nodes=2)
 PARAMS = js.Params(mass=0.1, kb=0.05, ke=50.0, rest_length=[0.3], damping=0.1)
-RUN = dict(
-    n_samples=40,
-    seed=3,
-    param_dists={"kb": {"dist": "lognormal", "sigma": 0.2}, "ke": {"dist": "uniform", "low": 30.0, "high": 60.0}},
-    q0=[0.3, 0.5],
-    q0_dist=mc.Normal(std=[0.01, 0.2]),
-    dt=1e-3,
-    t1=0.02,
-    save_every=2,
-    batch_size=8,
-    inputs=mc.PerSample(_random_pull),
-)
+RUN = {
+    "n_samples": 40,
+    "seed": 3,
+    "param_dists": {
+        "kb": {"dist": "lognormal", "sigma": 0.2},
+        "ke": {"dist": "uniform", "low": 30.0, "high": 60.0},
+    },
+    "q0": [0.3, 0.5],
+    "q0_dist": mc.Normal(std=[0.01, 0.2]),
+    "dt": 1e-3,
+    "t1": 0.02,
+    "save_every": 2,
+    "batch_size": 8,
+    "inputs": mc.PerSample(_random_pull),
+}
 
 # The same run in a fresh interpreter: one of several processes, or with forced devices.
 WORKER = """
@@ -113,14 +116,34 @@ def test_resume_after_interruption_gives_the_uninterrupted_result(reference, tmp
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        js.montecarlo(MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, progress=stop_after_two, **RUN)
-    assert sorted(p.name for p in (tmp_path / "trajectories").iterdir()) == ["chunk_000000.npz", "chunk_000001.npz"]
+        js.montecarlo(
+            MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, progress=stop_after_two, **RUN
+        )
+    assert sorted(p.name for p in (tmp_path / "trajectories").iterdir()) == [
+        "chunk_000000.npz",
+        "chunk_000001.npz",
+    ]
     with pytest.raises(FileExistsError):
         js.montecarlo(MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, **RUN)
     with pytest.raises(ValueError, match="seed"):
-        js.montecarlo(MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, resume=True, **(RUN | {"seed": 4}))
+        js.montecarlo(
+            MODEL,
+            PARAMS,
+            chunk_size=8,
+            out=tmp_path,
+            store_trajectories=True,
+            resume=True,
+            **(RUN | {"seed": 4}),
+        )
     resumed = js.montecarlo(
-        MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, resume=True, progress=seen.append, **RUN
+        MODEL,
+        PARAMS,
+        chunk_size=8,
+        out=tmp_path,
+        store_trajectories=True,
+        resume=True,
+        progress=seen.append,
+        **RUN,
     )
     assert [p.chunks_done for p in seen[2:]] == [3, 4, 5]
     assert_same_statistics(resumed, result.arrays())
@@ -134,15 +157,21 @@ def _free_port():
 
 
 def _run_workers(tmp_path, n_processes, n_devices):
-    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n_devices}", JAX_PLATFORMS="cpu")
+    env = dict(
+        os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n_devices}", JAX_PLATFORMS="cpu"
+    )
     coordinator = f"127.0.0.1:{_free_port()}"
     workers = []
     for process_id in range(n_processes):
-        args = dict(
-            path=str(tmp_path / "result"), n_processes=n_processes, process_id=process_id, n_devices=n_devices,
-            coordinator=coordinator, tests=os.path.dirname(__file__),
-        )  # fmt: skip
-        workers.append(subprocess.Popen([sys.executable, "-c", WORKER, json.dumps(args)], env=env, stderr=subprocess.PIPE, text=True))
+        args = {
+            "path": str(tmp_path / "result"), "n_processes": n_processes, "process_id": process_id, "n_devices": n_devices,
+            "coordinator": coordinator, "tests": os.path.dirname(__file__),
+        }  # fmt: skip
+        workers.append(
+            subprocess.Popen(
+                [sys.executable, "-c", WORKER, json.dumps(args)], env=env, stderr=subprocess.PIPE, text=True
+            )
+        )
     for worker in workers:
         _, err = worker.communicate(timeout=120)
         assert worker.returncode == 0, err[-3000:]
@@ -189,7 +218,9 @@ def test_tree_merge_is_exact_and_split_invariant():
     total = single.total((4, 3))
     everything = np.concatenate(units)
     np.testing.assert_allclose(total.mean, everything.mean(axis=0), rtol=1e-14)
-    np.testing.assert_allclose(total.m2, ((everything - everything.mean(axis=0)) ** 2).sum(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(
+        total.m2, ((everything - everything.mean(axis=0)) ** 2).sum(axis=0), rtol=1e-12
+    )
     # Two "processes" over units [0, 3) and [3, 11), merged afterwards: bitwise the same.
     parts = [Tree(), Tree()]
     for u, x in enumerate(units):
@@ -224,12 +255,21 @@ def test_posterior_draws_follow_the_fitted_covariance(tmp_path):
     estimate = np.log([0.05, 50.0])
     covariance = np.array([[0.04, 0.012], [0.012, 0.01]])
     path = tmp_path / "params.json"
-    fitted = dict(mass=[0.1], kb=[0.05], ke=[50.0], rest_length=[0.3], damping=[0.0, 0.0], gravity=9.81)
-    path.write_text(json.dumps(fitted | dict(free=["kb", "ke[1]"], covariance_log=covariance.tolist())))
+    fitted = {
+        "mass": [0.1],
+        "kb": [0.05],
+        "ke": [50.0],
+        "rest_length": [0.3],
+        "damping": [0.0, 0.0],
+        "gravity": 9.81,
+    }
+    path.write_text(json.dumps(fitted | {"free": ["kb", "ke[1]"], "covariance_log": covariance.tolist()}))
     dists = normalize_param_dists(mc.Posterior.load(path, n_sections=1))
     inputs = normalize_inputs(None)
     draw = jax.vmap(
-        lambda i: draw_sample(jax.random.key(0), i, PARAMS, dists, jnp.zeros(2), jnp.zeros(2), None, None, inputs, jnp.float64)[0]
+        lambda i: draw_sample(
+            jax.random.key(0), i, PARAMS, dists, jnp.zeros(2), jnp.zeros(2), None, None, inputs, jnp.float64
+        )[0]
     )
     params = draw(jnp.arange(4000))
     z = np.log(np.stack([params.kb[:, 0], params.ke[:, 0]], axis=1))
@@ -259,9 +299,9 @@ def test_bad_input_names_the_problem(change, message):
 
 def test_bad_posterior_file_names_the_problem(tmp_path):
     path = tmp_path / "params.json"
-    path.write_text(json.dumps(dict(free=["kb"], estimate_log=[0.0, 1.0], covariance_log=[[1.0]])))
+    path.write_text(json.dumps({"free": ["kb"], "estimate_log": [0.0, 1.0], "covariance_log": [[1.0]]}))
     with pytest.raises(ValueError, match="params.json.*estimate of shape"):
         mc.Posterior.load(path, n_sections=1)
-    path.write_text(json.dumps(dict(free=["kb[2]"], estimate_log=[0.0], covariance_log=[[1.0]])))
+    path.write_text(json.dumps({"free": ["kb[2]"], "estimate_log": [0.0], "covariance_log": [[1.0]]}))
     with pytest.raises(ValueError, match="out of range"):
         mc.Posterior.load(path, n_sections=1)

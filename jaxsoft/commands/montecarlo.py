@@ -19,7 +19,9 @@ def register(subparsers):
     )
     parser.add_argument("config", help="run file (TOML)")
     parser.add_argument("--samples", type=int, help="number of rollouts (overrides [run] n_samples)")
-    parser.add_argument("--out", help="output folder (default: <config stem>_montecarlo next to the run file)")
+    parser.add_argument(
+        "--out", help="output folder (default: <config stem>_montecarlo next to the run file)"
+    )
     parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     parser.add_argument("--force", action="store_true", help="replace a previous run in --out")
     parser.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first "
@@ -33,8 +35,8 @@ def register(subparsers):
 class ProgressBar:
     """One self-overwriting line on stderr: chunks done, rollouts/s, ETA."""
 
-    def __init__(self, stream=sys.stderr, width=30):
-        self.stream, self.width = stream, width
+    def __init__(self, stream=None, width=30):
+        self.stream, self.width = stream or sys.stderr, width
 
     def __call__(self, info):
         filled = int(self.width * info.chunks_done / max(info.n_chunks, 1))
@@ -53,7 +55,9 @@ def run(args) -> int:
 
     if args.distributed:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
-        jax.distributed.initialize(args.coordinator, num_processes=args.num_processes, process_id=args.process_id)
+        jax.distributed.initialize(
+            args.coordinator, num_processes=args.num_processes, process_id=args.process_id
+        )
 
     from jaxsoft.io import write_json
     from jaxsoft.mc import config, montecarlo
@@ -71,11 +75,20 @@ def run(args) -> int:
     out = Path(args.out) if args.out else path.parent / f"{path.stem}_montecarlo"
     existing = [name for name in OUTPUTS if (out / name).exists()]
     if existing and not (args.force or args.resume):
-        raise FileExistsError(f"{out} already holds {', '.join(existing)} (use --resume to continue, --force to replace)")
+        raise FileExistsError(
+            f"{out} already holds {', '.join(existing)} (use --resume to continue, --force to replace)"
+        )
     describe = {"config": path.read_text(), "samples": args.samples}
     start = time.perf_counter()
     result = montecarlo(
-        model, base, out=out, resume=args.resume, overwrite=args.force, progress=ProgressBar(), describe=describe, **kwargs
+        model,
+        base,
+        out=out,
+        resume=args.resume,
+        overwrite=args.force,
+        progress=ProgressBar(),
+        describe=describe,
+        **kwargs,
     )
     if jax.process_index() != 0:
         return 0
@@ -84,6 +97,9 @@ def run(args) -> int:
     save_npz(out / "statistics.npz", result.arrays())
     figures = write_plots(result, out, plots.get("histograms"), force=True)
     failed = sum(result.failures.values())
-    print(f"{result.n_ok}/{result.n_samples} rollouts ok" + (f", {failed} failed: {result.failures}" if failed else ""))
+    print(
+        f"{result.n_ok}/{result.n_samples} rollouts ok"
+        + (f", {failed} failed: {result.failures}" if failed else "")
+    )
     print(f"wrote {out / 'summary.json'}, {out / 'statistics.npz'}, " + ", ".join(str(f) for f in figures))
     return 0

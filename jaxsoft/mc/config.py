@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft import control
+from jaxsoft.mc.run import channel_names
 from jaxsoft.mc.sampling import PerSample, Posterior, distribution
 from jaxsoft.models import PCC, Paper2007
 from jaxsoft.params import _FIELDS, Params
@@ -56,7 +57,9 @@ def _params(table, n_sections):
     elif preset is None:
         missing = sorted({"mass", "kb", "ke", "rest_length"} - set(table))
         if missing:
-            raise ValueError(f"[params]: give preset = 'soft_arm' or 'paper2007', or every field (missing {missing})")
+            raise ValueError(
+                f"[params]: give preset = 'soft_arm' or 'paper2007', or every field (missing {missing})"
+            )
         return Params(**table)
     else:
         raise ValueError(f"[params]: preset must be 'soft_arm' or 'paper2007', got {preset!r}")
@@ -71,7 +74,9 @@ def _sinusoid_inputs(table, n_joints):
         dist = distribution(table["amplitude_dist"])
         return PerSample(
             lambda key, p: control.on_joint(
-                control.sinusoid(dist.sample(key, jnp.zeros((), p.kb.dtype), p.kb.dtype), period, phase), joint, n_joints
+                control.sinusoid(dist.sample(key, jnp.zeros((), p.kb.dtype), p.kb.dtype), period, phase),
+                joint,
+                n_joints,
             )
         )
     return control.on_joint(control.sinusoid(float(table["amplitude"]), period, phase), joint, n_joints)
@@ -150,4 +155,9 @@ def load(path):
 
     plots = dict(config.get("plots", {}))
     _check_keys(plots, {"histograms"}, "[plots]")
+    unknown = sorted(set(plots.get("histograms", ())) - set(channel_names(model.n_sections)))
+    if unknown:
+        raise ValueError(
+            f"[plots]: unknown channels {unknown} in histograms (choose from {channel_names(model.n_sections)})"
+        )
     return model, base, kwargs, plots

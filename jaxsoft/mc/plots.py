@@ -31,7 +31,9 @@ def _coarse(edges, counts, n_display):
     inner = counts[1:-1]
     inner = np.add.reduceat(inner, np.arange(0, len(inner), group))
     inner_edges = np.append(edges[1:-2][::group], edges[-2])
-    return np.concatenate([edges[:1], inner_edges, edges[-1:]]), np.concatenate([counts[:1], inner, counts[-1:]])
+    return np.concatenate([edges[:1], inner_edges, edges[-1:]]), np.concatenate(
+        [counts[:1], inner, counts[-1:]]
+    )
 
 
 def _save(fig, path, force):
@@ -98,7 +100,9 @@ def write_plots(result, out, histograms=None, force=False):
                 result.quantile(hi)[i, x] - result.quantile(lo)[i, x], result.quantile(hi)[i, z] - result.quantile(lo)[i, z],
                 fill=False, color="C1", lw=0.8,
             ))  # fmt: skip
-            ax.annotate(f"{result.t[i]:g} s", (result.quantile(hi)[i, x], result.quantile(hi)[i, z]), fontsize=7)
+            ax.annotate(
+                f"{result.t[i]:g} s", (result.quantile(hi)[i, x], result.quantile(hi)[i, z]), fontsize=7
+            )
     if 0.5 in result.quantiles:
         ax.plot(result.quantile(0.5)[:, x], result.quantile(0.5)[:, z], color="C0", lw=1.5, label="median")
     ax.plot(result.mean[:, x], result.mean[:, z], color="k", lw=0.8, ls=":", label="mean")

@@ -90,7 +90,9 @@ class MonteCarloResult:
                 "std": float(self.std[-1, c]),
                 "min": float(self.min[-1, c]),
                 "max": float(self.max[-1, c]),
-                "quantiles": {f"{q:g}": float(self.quantile_values[k, -1, c]) for k, q in enumerate(self.quantiles)},
+                "quantiles": {
+                    f"{q:g}": float(self.quantile_values[k, -1, c]) for k, q in enumerate(self.quantiles)
+                },
                 "quantile_error_bound": float(self.bin_width[-1, c]),
             }
             for c, name in enumerate(self.channels)
@@ -233,7 +235,11 @@ def montecarlo(
         dtype = jnp.asarray(q0).dtype if q0 is not None else jnp.asarray(base_params.kb).dtype
     dtype = jnp.dtype(dtype)
     base_params = base_params.astype(dtype)
-    q0 = jnp.concatenate([base_params.rest_length, jnp.zeros(n, dtype)]) if q0 is None else jnp.asarray(q0, dtype)
+    q0 = (
+        jnp.concatenate([base_params.rest_length, jnp.zeros(n, dtype)])
+        if q0 is None
+        else jnp.asarray(q0, dtype)
+    )
     qd0 = jnp.zeros(n_joints, dtype) if qd0 is None else jnp.asarray(qd0, dtype)
     if q0.shape != (n_joints,) or qd0.shape != (n_joints,):
         raise ValueError(f"q0 and qd0 must have shape ({n_joints},), got {q0.shape} and {qd0.shape}")
@@ -253,10 +259,16 @@ def montecarlo(
         )
         traj = simulate(model, params, q_init, qd_init, sample_inputs, dt=dt, t1=t1, save_every=save_every)
         tip = jax.vmap(lambda q: model.backbone(q, 1.0))(traj.q)
-        result = dict(q=traj.q, tip=tip, code=traj.status.code, step=traj.status.step, time=traj.status.time)
+        result = {
+            "q": traj.q,
+            "tip": tip,
+            "code": traj.status.code,
+            "step": traj.status.step,
+            "time": traj.status.time,
+        }
         result |= {f"param_{name}": getattr(params, name) for name in _FIELDS}
         if store_trajectories:
-            result |= dict(qd=traj.qd, tau=traj.tau)
+            result |= {"qd": traj.qd, "tau": traj.tau}
         return result
 
     shapes = jax.eval_shape(rollout, jnp.int32(0))  # validates dt, t1, inputs before any work
@@ -268,7 +280,9 @@ def montecarlo(
     devices = jax.local_devices()
     n_devices = len(devices)
     if batch_size is None:
-        batch_size = _auto_batch(n_samples, n_times, n_channels, n_joints, dtype.itemsize, devices[0].platform)
+        batch_size = _auto_batch(
+            n_samples, n_times, n_channels, n_joints, dtype.itemsize, devices[0].platform
+        )
     batch_size = _positive_int(batch_size, "batch_size")
     chunk_size = n_devices * batch_size if chunk_size is None else _positive_int(chunk_size, "chunk_size")
     if chunk_size % batch_size:
@@ -306,14 +320,20 @@ def montecarlo(
         if resume:
             saved = storage.load_state(state_file, fingerprint)
         elif not overwrite:
-            raise FileExistsError(f"{out} holds a Monte-Carlo run: resume it, or choose another folder, or overwrite")
+            raise FileExistsError(
+                f"{out} holds a Monte-Carlo run: resume it, or choose another folder, or overwrite"
+            )
 
     start = time.perf_counter()  # the pilot's calls are part of the chunks' work
     cached = {}
     if saved is None:
         # Histogram edges from the first samples (the same on every process and device count);
         # the calls this process would make anyway are kept for its chunks.
-        planned = {c for k in my_chunks for c in range(k * units_per_chunk, min((k + 1) * units_per_chunk, n_units), n_devices)}
+        planned = {
+            c
+            for k in my_chunks
+            for c in range(k * units_per_chunk, min((k + 1) * units_per_chunk, n_units), n_devices)
+        }
         n_pilot = min(n_samples, max(batch_size, _PILOT_SAMPLES))
         pilot = []
         for call_first in range(0, math.ceil(n_pilot / batch_size), n_devices):
@@ -366,10 +386,10 @@ def montecarlo(
         done = position + 1
         if state_file is not None:
             meta, mean, m2 = tree.to_arrays((n_times, n_channels))
-            storage.save_state(state_file, fingerprint, dict(
-                lo=lo, hi=hi, counts=counts, vmin=vmin, vmax=vmax, failures=failures, failed=failed,
-                done=done, tree_meta=meta, tree_mean=mean, tree_m2=m2,
-            ))  # fmt: skip
+            storage.save_state(state_file, fingerprint, {
+                "lo": lo, "hi": hi, "counts": counts, "vmin": vmin, "vmax": vmax, "failures": failures, "failed": failed,
+                "done": done, "tree_meta": meta, "tree_mean": mean, "tree_m2": m2,
+            })  # fmt: skip
         if progress is not None:
             elapsed = time.perf_counter() - start
             rate = fresh_samples / elapsed if elapsed > 0 else float("nan")
@@ -389,7 +409,11 @@ def montecarlo(
     merged = Tree()
     for p in range(n_processes):
         for i in range(int(sizes[p])):
-            merged.push(int(all_meta[p, i, 0]), int(all_meta[p, i, 1]), Moments(int(all_meta[p, i, 2]), all_mean[p, i], all_m2[p, i]))
+            merged.push(
+                int(all_meta[p, i, 0]),
+                int(all_meta[p, i, 1]),
+                Moments(int(all_meta[p, i, 2]), all_mean[p, i], all_m2[p, i]),
+            )
     total = merged.total((n_times, n_channels))
     counts = _gather(counts, n_processes).sum(axis=0)
     vmin = _gather(vmin, n_processes).min(axis=0)

@@ -20,8 +20,8 @@ import dataclasses
 import inspect
 import json
 import re
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -73,7 +73,9 @@ class LogNormal:
 
     def sample(self, key, base, dtype):
         median = jnp.asarray(_base(self.median, base, "LogNormal.median"), dtype)
-        return median * jnp.exp(jnp.asarray(self.sigma, dtype) * jax.random.normal(key, np.shape(base), dtype))
+        return median * jnp.exp(
+            jnp.asarray(self.sigma, dtype) * jax.random.normal(key, np.shape(base), dtype)
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -142,18 +144,24 @@ class Posterior:
             data = json.loads(path.read_text())
             labels, covariance = data["free"], data["covariance_log"]
         except (json.JSONDecodeError, KeyError, TypeError) as error:
-            raise ValueError(f"{path}: not a fitted covariance file (needs 'free' and 'covariance_log'): {error}") from None
+            raise ValueError(
+                f"{path}: not a fitted covariance file (needs 'free' and 'covariance_log'): {error}"
+            ) from None
         entries = []
         for label in labels:
             match = _LABEL.match(str(label))
             if match is None or match.group(1) not in _FIELDS or match.group(1) == "gravity":
-                raise ValueError(f"{path}: free entry {label!r} is not 'field' or 'field[i]' (i from 1), field a Params field")
+                raise ValueError(
+                    f"{path}: free entry {label!r} is not 'field' or 'field[i]' (i from 1), field a Params field"
+                )
             field, index = match.group(1), match.group(2)
             size = 2 * n_sections if field == "damping" else n_sections
             indices = range(size) if index is None else [int(index) - 1]
             for i in indices:
                 if not 0 <= i < size:
-                    raise ValueError(f"{path}: free entry {label!r} is out of range for {n_sections} sections")
+                    raise ValueError(
+                        f"{path}: free entry {label!r} is out of range for {n_sections} sections"
+                    )
                 entries.append((field, i))
         fields = {name: data[name] for name in _FIELDS if name in data}
         try:
@@ -163,7 +171,9 @@ class Posterior:
             elif params is not None:
                 estimate = np.log([float(np.asarray(getattr(params, f))[i]) for f, i in entries])
             else:
-                raise ValueError("needs 'estimate_log' or the fitted Params fields (mass, kb, ke, rest_length)")
+                raise ValueError(
+                    "needs 'estimate_log' or the fitted Params fields (mass, kb, ke, rest_length)"
+                )
             return cls(tuple(entries), estimate, np.asarray(covariance, float), params)
         except ValueError as error:
             raise ValueError(f"{path}: {error}") from None
@@ -175,7 +185,9 @@ class Posterior:
         # Cholesky of a PSD matrix with a tiny jitter, computed once on the host.
         cov = np.asarray(self.covariance_log, float)
         chol = np.linalg.cholesky(cov + 1e-14 * max(np.trace(cov), 1e-300) / len(cov) * np.eye(len(cov)))
-        z = jnp.asarray(self.estimate_log, dtype) + jnp.asarray(chol, dtype) @ jax.random.normal(key, (len(self.entries),), dtype)
+        z = jnp.asarray(self.estimate_log, dtype) + jnp.asarray(chol, dtype) @ jax.random.normal(
+            key, (len(self.entries),), dtype
+        )
         values = jnp.exp(z)
         out = {} if self.params is None else {name: getattr(base, name) for name in _FIELDS}
         for k, (field, i) in enumerate(self.entries):
@@ -207,9 +219,14 @@ def normalize_param_dists(param_dists):
                 if name not in _FIELDS:
                     raise ValueError(f"param_dists: unknown parameter {name!r} (choose from {_FIELDS})")
             fields = set(item)
-            pairs = [(name, name, dist if hasattr(dist, "sample") else distribution(dist)) for name, dist in item.items()]
+            pairs = [
+                (name, name, dist if hasattr(dist, "sample") else distribution(dist))
+                for name, dist in item.items()
+            ]
         else:
-            raise ValueError(f"param_dists: expected a dict, a Posterior or a list of them, got {type(item).__name__}")
+            raise ValueError(  # noqa: TRY004 (the CLI reports ValueError as bad input)
+                f"param_dists: expected a dict, a Posterior or a list of them, got {type(item).__name__}"
+            )
         if seen & fields:
             raise ValueError(f"param_dists: {sorted(seen & fields)} given more than once")
         seen |= fields
@@ -228,14 +245,14 @@ def normalize_inputs(inputs):
         except (TypeError, ValueError):
             n_args = 3
         if n_args == 4:
-            return lambda key, params: (lambda t, q, qd: inputs(t, q, qd, params))
+            return lambda key, params: lambda t, q, qd: inputs(t, q, qd, params)
     return lambda key, params: inputs
 
 
 def draw_sample(key, index, base_params, param_dists, q0, qd0, q0_dist, qd0_dist, input_fn, dtype):
     """Sample `index`'s params, initial state and inputs, from `fold_in(key, index)`."""
     key = jax.random.fold_in(key, index)
-    sub = lambda tag: jax.random.fold_in(key, _TAGS[tag])  # noqa: E731
+    sub = lambda tag: jax.random.fold_in(key, _TAGS[tag])
     fields = {name: jnp.asarray(getattr(base_params, name), dtype) for name in _FIELDS}
     # A posterior may set every field from its fitted params: apply it before the others.
     for tag, name, dist in sorted(param_dists, key=lambda item: item[1] is not None):
@@ -243,7 +260,9 @@ def draw_sample(key, index, base_params, param_dists, q0, qd0, q0_dist, qd0_dist
             fields.update(dist.sample(sub(tag), base_params, dtype))
         else:
             fields[name] = dist.sample(sub(tag), fields[name], dtype)
-    params = jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(base_params), [fields[n] for n in _FIELDS])
+    params = jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(base_params), [fields[n] for n in _FIELDS]
+    )
     q = q0 if q0_dist is None else q0_dist.sample(sub("q0"), q0, dtype)
     qd = qd0 if qd0_dist is None else qd0_dist.sample(sub("qd0"), qd0, dtype)
     return params, q, qd, input_fn(sub("inputs"), params)

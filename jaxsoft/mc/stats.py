@@ -64,7 +64,9 @@ class Tree:
     def push(self, level, start, moments):
         while self.stack:
             top_level, top_start, top = self.stack[-1]
-            siblings = top_level == level and top_start % (2 << level) == 0 and top_start + (1 << level) == start
+            siblings = (
+                top_level == level and top_start % (2 << level) == 0 and top_start + (1 << level) == start
+            )
             if not siblings:
                 break
             self.stack.pop()
@@ -86,7 +88,9 @@ class Tree:
 
     @classmethod
     def from_arrays(cls, meta, mean, m2):
-        return cls([(int(lv), int(st), Moments(int(n), mean[i], m2[i])) for i, (lv, st, n) in enumerate(meta)])
+        return cls(
+            [(int(lv), int(st), Moments(int(n), mean[i], m2[i])) for i, (lv, st, n) in enumerate(meta)]
+        )
 
 
 def histogram_edges(x, n_bins):
@@ -103,7 +107,7 @@ def histogram_edges(x, n_bins):
 def bin_counts(x, lo, hi, n_bins):
     """Counts `(T, C, n_bins + 2)` int64 of samples `x` `(b, T, C)`: bin 0 holds `x < lo`,
     bin `n_bins + 1` holds `x >= hi`."""
-    b, T, C = x.shape
+    _b, T, C = x.shape
     width = (hi - lo) / n_bins
     # Clip before the cast: far outliers would overflow int64.
     index = np.floor(np.clip((x - lo) / width, -1.0, n_bins)).astype(np.int64) + 1
