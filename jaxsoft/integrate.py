@@ -76,12 +76,12 @@ class InputTable:
         return self.tau[index]
 
 
-def as_input_function(inputs, n_joints, dt, dtype) -> Callable:
+def as_input_function(inputs, n_joints, dt, dtype, t0=0.0) -> Callable:
     """Normalise `inputs` to a function `tau(t, q, qd)`.
 
     Accepts None (no input), a callable `(t, q, qd) -> (2N,)` (a controller or a
-    signal), an `InputTable`, or an array `(K, 2N)` of samples at `t = k dt`
-    (linear interpolation).
+    signal), an `InputTable`, or an array `(K, 2N)` of samples at `t = t0 + k dt`
+    (linear interpolation, end values held).
     """
     if inputs is None:
         return lambda t, q, qd: jnp.zeros(n_joints, dtype)
@@ -92,22 +92,37 @@ def as_input_function(inputs, n_joints, dt, dtype) -> Callable:
     table = jnp.asarray(inputs, dtype)
     if table.ndim != 2 or table.shape[1] != n_joints:
         raise ValueError(f"inputs: expected an array of shape (K, {n_joints}), got {table.shape}")
-    return InputTable(jnp.arange(table.shape[0], dtype=dtype) * dt, table)
+    return InputTable(t0 + jnp.arange(table.shape[0], dtype=dtype) * dt, table)
 
 
-def rk4_step(model, params, y, t, dt, tau_fn):
-    """One classical RK4 step of the packed state `y = [q, qd]`, shape `(4N,)`."""
-    n = y.shape[-1] // 2
-
+def _rhs(model, params, tau_fn, n):
     def f(t_, y_):
         q, qd = y_[:n], y_[n:]
         return jnp.concatenate([qd, model.acceleration(params, q, qd, tau_fn(t_, q, qd))])
 
+    return f
+
+
+def rk4_step(model, params, y, t, dt, tau_fn):
+    """One classical RK4 step of the packed state `y = [q, qd]`, shape `(4N,)`."""
+    f = _rhs(model, params, tau_fn, y.shape[-1] // 2)
     k1 = f(t, y)
     k2 = f(t + 0.5 * dt, y + 0.5 * dt * k1)
     k3 = f(t + 0.5 * dt, y + 0.5 * dt * k2)
     k4 = f(t + dt, y + dt * k3)
     return y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def semi_implicit_euler_step(model, params, y, t, dt, tau_fn):
+    """One symplectic (semi-implicit) Euler step: `qd += dt qdd(q, qd)`, then `q += dt qd`.
+    First order, one dynamics call per step; for quick, rough rollouts."""
+    n = y.shape[-1] // 2
+    q, qd = y[:n], y[n:]
+    qd = qd + dt * model.acceleration(params, q, qd, tau_fn(t, q, qd))
+    return jnp.concatenate([q + dt * qd, qd])
+
+
+SOLVERS = {"rk4": rk4_step, "semi_implicit_euler": semi_implicit_euler_step}
 
 
 def _step_count(dt, t1, save_every):
@@ -125,7 +140,7 @@ def _step_count(dt, t1, save_every):
     return n_steps, n_steps // int(save_every)
 
 
-def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0):
+def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0, solver="rk4"):
     """Roll the arm out from `(q0, qd0)` over `[t0, t0 + t1]` with fixed-step RK4.
 
     **Arguments:**
@@ -134,7 +149,8 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
       sets the precision.
     - `inputs`: see `as_input_function` (None, `tau(t, q, qd)`, `InputTable`, array).
     - `dt`: step, s; `t1`: duration, s (a whole number of steps); `save_every`:
-      steps between saved samples.
+      steps between saved samples; `t0`: start time, s (may be traced).
+    - `solver`: `"rk4"` (classical, 4th order, default) or `"semi_implicit_euler"`.
 
     **Returns:** a `Trajectory` of `t1 / (dt save_every) + 1` samples, starting at t0.
     A non-finite state or a section length <= 0 stops the rollout: `status` says
@@ -144,6 +160,9 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     bounded by the number of saves, not of steps.
     """
     model.check_params(params)
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
+    solver_step = SOLVERS[solver]
     n_steps, n_saves = _step_count(dt, t1, save_every)
     q0 = jnp.asarray(q0)
     dtype = q0.dtype if jnp.issubdtype(q0.dtype, jnp.floating) else jnp.result_type(float)
@@ -152,14 +171,14 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     n_joints = 2 * model.n_sections
     if q0.shape != (n_joints,) or qd0.shape != (n_joints,):
         raise ValueError(f"q0 and qd0 must have shape ({n_joints},), got {q0.shape} and {qd0.shape}")
-    tau_fn = as_input_function(inputs, n_joints, dt, dtype)
     dt_ = jnp.asarray(dt, dtype)
     t0 = jnp.asarray(t0, dtype)
+    tau_fn = as_input_function(inputs, n_joints, dt, dtype, t0)
 
     def step(carry, k):
         y, code, fail_step = carry
         t = t0 + k.astype(dtype) * dt_
-        y_new = rk4_step(model, params, y, t, dt_, tau_fn)
+        y_new = solver_step(model, params, y, t, dt_, tau_fn)
         new_code = jnp.where(
             ~jnp.all(jnp.isfinite(y_new)),
             NONFINITE,
@@ -186,6 +205,52 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     tau = jax.vmap(tau_fn)(t, q, qd)
     fail_time = jnp.where(code == OK, jnp.nan, t0 + (fail_step + 1).astype(dtype) * dt_)
     return Trajectory(t=t, q=q, qd=qd, tau=tau, status=Status(code, fail_step, fail_time))
+
+
+def simulate_in_chunks(
+    model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0, solver="rk4", n_chunks=20, progress=None
+):
+    """`simulate`, run as up to `n_chunks` equal pieces of one compiled chunk, outside jit.
+
+    Same arguments and result as `simulate`; `progress(fraction)` (if given) is called
+    after each chunk with the fraction of simulated time done. Stops at the first
+    failed chunk (later samples NaN). The chunk count is the largest divisor of the
+    number of saved intervals that is `<= n_chunks`.
+    """
+    n_steps, n_saves = _step_count(dt, t1, save_every)
+    count = next(c for c in range(max(1, min(int(n_chunks), n_saves)), 0, -1) if n_saves % c == 0)
+    chunk_steps = n_steps // count
+    q0 = jnp.asarray(q0)
+    dtype = q0.dtype if jnp.issubdtype(q0.dtype, jnp.floating) else jnp.result_type(float)
+    tau_fn = as_input_function(inputs, 2 * model.n_sections, dt, dtype, t0)
+    run = jax.jit(
+        lambda q, qd, start: simulate(
+            model, params, q, qd, tau_fn, dt=dt, t1=chunk_steps * dt, save_every=save_every, t0=start, solver=solver
+        )
+    )
+    pieces, q, qd = [], q0.astype(dtype), jnp.asarray(qd0, dtype)
+    status = Status(jnp.asarray(OK, jnp.int32), jnp.asarray(-1, jnp.int32), jnp.asarray(jnp.nan, dtype))
+    for i in range(count):
+        piece = run(q, qd, jnp.asarray(t0 + i * chunk_steps * dt, dtype))
+        pieces.append(piece)
+        if progress is not None:
+            progress((i + 1) / count)
+        if not bool(piece.ok):
+            code, step, time = piece.status
+            status = Status(code, step + i * chunk_steps, time)
+            break
+        q, qd = piece.q[-1], piece.qd[-1]
+    # Each chunk starts with the previous chunk's last sample: keep it once.
+    fields = {
+        name: jnp.concatenate([getattr(p, name)[min(i, 1) :] for i, p in enumerate(pieces)])
+        for name in ("t", "q", "qd", "tau")
+    }
+    missing = n_saves + 1 - fields["t"].shape[0]
+    if missing:
+        fields["t"] = t0 + jnp.arange(n_saves + 1, dtype=dtype) * (dt * save_every)
+        for name in ("q", "qd", "tau"):
+            fields[name] = jnp.concatenate([fields[name], jnp.full((missing, fields[name].shape[1]), jnp.nan, dtype)])
+    return Trajectory(status=status, **fields)
 
 
 def stiffness_matrix(model, params, q):
