@@ -2,7 +2,8 @@
 
     python data/make_synthetic.py [--force]
 
-Each log is simulated with `jaxsoft.simulate` (RK4, dt = 1 ms) through multisine inputs
+The logs are 10 s at 100 Hz (about 250 KiB each); `make(...)` also builds other
+durations and rates in memory (the benchmark's 1 kHz log). Each log is simulated with `jaxsoft.simulate` (RK4, dt = 1 ms) through multisine inputs
 around a gravity-supporting offset, then Gaussian noise of 1 % of each channel's standard
 deviation is added to q (40 dB SNR). Writes `data/<name>.csv` + `.json` (with the noise
 level) and `data/<name>_true_params.json`.
@@ -70,8 +71,8 @@ def params_json(params, model_name="PCC"):
 
 LOGS = {
     # name: (seed, duration s, sample step s)
-    "synthetic_pcc_1khz": (0, 10.0, 1e-3),
-    "synthetic_pcc_100hz": (1, 10.0, 1e-2),
+    "synthetic_pcc": (0, 10.0, 1e-2),
+    "synthetic_pcc_validation": (1, 10.0, 1e-2),
 }
 
 

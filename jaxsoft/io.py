@@ -82,7 +82,7 @@ class Log:
             try:
                 d_std, kappa_std = float(noise["d_std_m"]), float(noise["kappa_std_per_m"])
             except (TypeError, ValueError):
-                raise LogError(f"{self.source}: measurement_noise values must be numbers, got {noise}") from None
+                raise LogError(f"{self.meta.get('_sidecar', self.source)}: measurement_noise values must be numbers, got {noise}") from None
             return np.concatenate([np.full(n, d_std), np.full(n, kappa_std)])
         return _meta_array(self, ("noise_std",), 2 * n)
 
@@ -114,6 +114,9 @@ def write_atomic(path, data, force=False):
     try:
         with os.fdopen(fd, mode) as handle:
             handle.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -193,11 +196,14 @@ def _meta_array(log, keys, size):
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise LogError(f"{log.source}: sidecar key {keys[0]} must be numbers, got {value!r}") from None
+        raise LogError(f"{log.meta.get('_sidecar', log.source)}: {keys[0]} must be numbers, got {value!r}") from None
     if array.ndim == 0:
         return np.full(size, float(array))
     if array.shape != (size,):
-        raise LogError(f"{log.source}: sidecar key {keys[0]} has shape {array.shape}, expected ({size},)")
+        raise LogError(
+            f"{log.meta.get('_sidecar', log.source)}: {keys[0]} has shape {array.shape}, expected ({size},) for the "
+            f"{log.n_sections} sections of {log.source}"
+        )
     return array
 
 
@@ -311,6 +317,7 @@ def _check_meta(meta, source):
             )
         scale[quantity] = factor
     meta["_unit_scale"] = scale
+    meta["_sidecar"] = str(source)
     return meta
 
 

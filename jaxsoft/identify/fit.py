@@ -25,7 +25,9 @@ class FitResult:
     array over the free fields (physical units); `covariance_log`, `correlation`
     `(P, P)` (log-space, i.e. relative); `history`: cost per iteration; `metrics`: dict
     (NRMSE per channel of the fit and of open-loop predictions, residual RMS, chi^2/dof);
-    `warnings`: identifiability and other notes; `timings` (s).
+    `warnings`: identifiability and other notes; `timings` (s); `traces`: dicts `kind`
+    (`fit`, `open_loop`, `holdout`, `validation`), `log`, `t`, `measured`, `simulated`
+    (NaN where a fit segment does not reach) and `noise_std`, for plots.
     """
 
     model: object
@@ -47,13 +49,18 @@ class FitResult:
     timings: dict
     n_sub: int
     segment_length: int
+    traces: list = dataclasses.field(default_factory=list, repr=False)
 
     def params_dict(self):
         """The estimate as JSON-ready dict: `Params` fields at the top level (readable by
-        `jaxsoft simulate`), plus `model`, `n_sections` and `uncertainty` per free field."""
+        `jaxsoft simulate`), plus `model`, `n_sections`, `uncertainty` per free field, and
+        `free`, `estimate_log`, `covariance_log` (read by `jaxsoft montecarlo`'s posterior)."""
         out = {name: np.asarray(getattr(self.params, name)).tolist() for name in FITTABLE + ("gravity",)}
         out["model"] = type(self.model).__name__
         out["n_sections"] = self.model.n_sections
+        out["free"] = list(self.labels)
+        out["estimate_log"] = np.log(np.concatenate([np.asarray(getattr(self.params, n)) for n in self.free.names])).tolist()
+        out["covariance_log"] = np.asarray(self.covariance_log).tolist()
         out["uncertainty"] = {
             name: {
                 "std_error": self.std_error[name].tolist(),
@@ -155,6 +162,7 @@ def fit(
     window_s=0.05,
     omega_dt=0.5,
     max_iter=40,
+    jacobian="fd",
     callback=None,
 ):
     """Fit model parameters to logs: equation error, then multiple-shooting output error.
@@ -174,6 +182,8 @@ def fit(
     - `holdout`: fraction at the end of each log left out of the fit and predicted open
       loop; `validate`: further logs predicted open loop; `open_loop`: also predict each
       fitted log open loop from its first sample.
+    - `jacobian`: `"fd"` (vmapped forward differences of the rollout, default: compiles and
+      runs about twice as fast) or `"jvp"` (`jax.jacfwd` through the rollout, exact).
     - `omega_dt`: RK4 sub-steps are chosen so that `omega_max h <= omega_dt`.
     - `callback(iteration, cost, lam, step)`: progress.
 
@@ -215,7 +225,7 @@ def fit(
         n_sub, omega = output_error.substeps(model, free.unpack(jnp.asarray(theta), template), logs, omega_dt)
         seg = output_error.make_segments(logs, length, n_sub, noise, window_s, span)
         y0 = np.asarray(seg.y0) if y0 is None or y0.shape != seg.y0.shape else y0
-        problem = _problem(model, free, free_states, seg, template, prior_mean, prior_std, lower, upper)
+        problem = _problem(model, free, free_states, jacobian, seg, template, prior_mean, prior_std, lower, upper)
         solution = solvers.levenberg_marquardt(problem, theta, y0, max_iter=max_iter, callback=callback)
         theta, y0 = solution["theta"], solution["y0"]
         n_sub_final, _ = output_error.substeps(model, free.unpack(jnp.asarray(theta), template), logs, omega_dt)
@@ -237,19 +247,22 @@ def fit(
         "noise_std": [np.asarray(x).tolist() for x in noise],
         "equation_error": None if info is None else {k: v for k, v in info.items() if k != "warnings"},
     }
-    metrics.update(_fit_metrics(model, free, theta, y0, seg, template, logs))
+    fit_metrics, traces = _fit_metrics(model, free, theta, y0, seg, template, logs, noise)
+    metrics["fit"] = fit_metrics
     clock["predict"] = time.perf_counter()
     predictions = []
     for i, log in enumerate(logs):
         if open_loop:
-            predictions.append(("open_loop", log))
+            predictions.append(("open_loop", log, noise[i]))
         if holdout > 0:
-            predictions.append(("holdout", _slice(log, train_stop, log.t.shape[0])))
-    predictions += [("validation", log) for log in (validate or [])]
+            predictions.append(("holdout", _slice(log, train_stop, log.t.shape[0]), noise[i]))
+    validate = _as_logs(validate) if validate else []
+    predictions += [("validation", log, sigma) for log, sigma in zip(validate, _noise_levels(validate, noise_std, window_s))]
     metrics["predictions"] = []
-    for kind, log in predictions:
+    for kind, log, sigma in predictions:
         sim = output_error.simulate_log(model, params, log, n_sub, window_s)
         ok = bool(np.all(np.isfinite(sim)))
+        traces.append({"kind": kind, "log": log.source, "t": log.t, "measured": log.q, "simulated": sim, "noise_std": sigma})
         metrics["predictions"].append(
             {"kind": kind, "log": log.source, "start_s": float(log.t[0]), "duration_s": float(log.t[-1] - log.t[0]),
              "ok": ok, "nrmse": nrmse(log.q, sim).tolist() if ok else None}
@@ -264,7 +277,7 @@ def fit(
         ci95_high={name: stats["ci95_high"][parts[name]] for name in free.names},
         covariance_log=stats["covariance_log"], correlation=stats["correlation"], history=solution["history"],
         converged=solution["converged"], message=solution["message"], iterations=solution["iterations"],
-        metrics=metrics, warnings=warnings, timings=clock, n_sub=n_sub, segment_length=length,
+        metrics=metrics, warnings=warnings, timings=clock, n_sub=n_sub, segment_length=length, traces=traces,
     )
 
 
@@ -283,9 +296,14 @@ def _noise_levels(logs, noise_std, window_s):
     return out
 
 
-def _problem(model, free, free_states, seg, base, prior_mean, prior_std, lower, upper):
+def _problem(model, free, free_states, jacobian, seg, base, prior_mean, prior_std, lower, upper):
+    if jacobian not in ("fd", "jvp"):
+        raise ValueError(f"jacobian must be 'fd' or 'jvp', got {jacobian!r}")
+
     def blocks(theta, y0):
-        return output_error.normal_equations(model, free, free_states, jnp.asarray(theta), jnp.asarray(y0), seg, base)
+        return output_error.normal_equations(
+            model, free, free_states, jacobian, jnp.asarray(theta), jnp.asarray(y0), seg, base
+        )
 
     def cost(theta, y0):
         r = output_error.residuals(model, free, jnp.asarray(theta), jnp.asarray(y0), seg, base)
@@ -294,20 +312,27 @@ def _problem(model, free, free_states, seg, base, prior_mean, prior_std, lower, 
     return solvers.Problem(blocks, cost, free_states, prior_mean, prior_std, lower, upper)
 
 
-def _fit_metrics(model, free, theta, y0, seg, base, logs):
-    """NRMSE and residual RMS per channel of the multiple-shooting fit, per log."""
+def _fit_metrics(model, free, theta, y0, seg, base, logs, noise):
+    """NRMSE and residual RMS per channel of the multiple-shooting fit, per log, and the
+    fitted segments as full-length traces (NaN between segments)."""
     r = np.asarray(output_error.residuals(model, free, jnp.asarray(theta), jnp.asarray(y0), seg, base))
     weight = np.asarray(seg.weight)
     q = np.asarray(seg.q)
     err = r.reshape(q.shape) / weight[:, None, :]
-    out = []
+    out, traces = [], []
     for i, log in enumerate(logs):
-        mine = seg.log_index == i
+        mine = np.asarray(seg.log_index) == i
+        sim = np.full(log.q.shape, np.nan)
+        for s in np.flatnonzero(mine):
+            k = seg.start[s]
+            sim[k : k + seg.length] = q[s] + err[s]
+        traces.append({"kind": "fit", "log": log.source, "t": log.t, "measured": log.q, "simulated": sim,
+                       "noise_std": noise[i]})
         e = err[mine].reshape(-1, q.shape[-1])
         measured = q[mine].reshape(-1, q.shape[-1])
         out.append({"log": log.source, "rms_error": np.sqrt(np.mean(e**2, axis=0)).tolist(),
                     "nrmse": (np.sqrt(np.mean(e**2, axis=0)) / np.maximum(np.std(measured, axis=0), 1e-300)).tolist()})
-    return {"fit": out}
+    return out, traces
 
 
 def _slice(log, start, stop):

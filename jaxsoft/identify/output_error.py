@@ -37,8 +37,8 @@ class Segments:
     weight: jax.Array
     y0: jax.Array
     h: jax.Array
-    log_index: np.ndarray = dataclasses.field(metadata=dict(static=True))
-    start: np.ndarray = dataclasses.field(metadata=dict(static=True))
+    log_index: tuple = dataclasses.field(metadata=dict(static=True))
+    start: tuple = dataclasses.field(metadata=dict(static=True))
 
     @property
     def length(self) -> int:
@@ -89,7 +89,7 @@ def make_segments(logs, length, n_sub, noise_std, window_s=0.05, span=None):
         raise ValueError(f"the logs are shorter than one segment of {length} samples")
     return Segments(
         tau_half=jnp.asarray(np.stack(taus)), q=jnp.asarray(np.stack(qs)), weight=jnp.asarray(np.stack(weights)),
-        y0=jnp.asarray(np.stack(y0s)), h=jnp.asarray(dt / n_sub), log_index=np.array(index), start=np.array(starts),
+        y0=jnp.asarray(np.stack(y0s)), h=jnp.asarray(dt / n_sub), log_index=tuple(index), start=tuple(starts),
     )
 
 
@@ -130,9 +130,30 @@ def residuals(model, free, theta, y0, seg, base):
     return jax.vmap(fn)(y0, seg.tau_half, seg.q, seg.weight)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1, 2))
-def normal_equations(model, free, free_states, theta, y0, seg, base):
-    """Gauss-Newton blocks of all segments.
+FD_STEP = 1e-6  # forward differences: relative step (theta is log-space, so relative too)
+
+
+def _jacobian(f, r0, theta, y, free_states, method):
+    """Jacobian of `f(theta, y)` (value `r0` there) by forward mode (`"jvp"`, `jax.jacfwd`)
+    or vmapped forward differences (`"fd"`: only the primal rollout is compiled, which
+    compiles about twice as fast and runs about twice as fast; about 1e-6 relative error)."""
+    if method == "jvp":
+        return jax.jacfwd(f, argnums=(0, 1) if free_states else 0)(theta, y)
+    x = jnp.concatenate([theta, y]) if free_states else theta
+    step = FD_STEP * jnp.maximum(1.0, jnp.abs(x))
+    P = theta.shape[0]
+
+    def at(x_):
+        return f(x_[:P], x_[P:] if free_states else y)
+
+    shifted = jax.vmap(at)(x[None, :] + jnp.eye(x.shape[0], dtype=x.dtype) * step[:, None])
+    jac = ((shifted - r0[None, :]) / step[:, None]).T
+    return (jac[:, :P], jac[:, P:]) if free_states else jac
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def normal_equations(model, free, free_states, method, theta, y0, seg, base):
+    """Gauss-Newton blocks of all segments; `method` `"jvp"` or `"fd"` (see `_jacobian`).
 
     **Returns:** dict with `cost` (sum of squares), `r` `(S, R)`, `Htt` `(P, P)`,
     `gt` `(P,)`, and with `free_states`: `Hty` `(S, P, 4N)`, `Hyy` `(S, 4N, 4N)`, `gy` `(S, 4N)`.
@@ -140,9 +161,8 @@ def normal_equations(model, free, free_states, theta, y0, seg, base):
 
     def one(y, tau, q, w):
         f = lambda th, y_: _segment_residual(model, free, th, y_, tau, q, w, seg.h, base, seg.n_sub)
-        argnums = (0, 1) if free_states else 0
-        jac = jax.jacfwd(f, argnums=argnums)(theta, y)
-        return f(theta, y), jac
+        r = f(theta, y)
+        return r, _jacobian(f, r, theta, y, free_states, method)
 
     r, jac = jax.vmap(one)(y0, seg.tau_half, seg.q, seg.weight)
     Jt = jac[0] if free_states else jac
