@@ -128,6 +128,13 @@ def reference_derivatives(desired, t):
     return q_d, qd_d, qdd_d
 
 
+def tracking_error(desired, trajectory):
+    """`(e, e_dot) = (q_d - q, qd_d - qd)` at a trajectory's samples, each `(T, 2N)`;
+    `desired` as for `ComputedTorque`."""
+    q_d, qd_d, _ = jax.vmap(lambda t: reference_derivatives(desired, t))(trajectory.t)
+    return q_d - trajectory.q, qd_d - trajectory.qd
+
+
 def _apply_gain(gain, e):
     return gain @ e if gain.ndim == 2 else gain * e
 

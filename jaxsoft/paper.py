@@ -7,7 +7,6 @@ total mass `total_mass` kg (default 1) split over the sections by length, no dam
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from jaxsoft.control import ComputedTorque, on_joint, sinusoid
@@ -66,12 +65,6 @@ def run2(total_mass=1.0, gravity=0.0, *, dt=1e-3, t1=RUN2_DURATION, save_every=1
     q0, qd0 = initial_state()
     controller = run2_controller(total_mass, gravity)
     return simulate(Paper2007(3), controller.params, q0, qd0, controller, dt=dt, t1=t1, save_every=save_every)
-
-
-def tracking_error(desired, trajectory):
-    """`(e, e_dot)` = `(q_d - q, qd_d - qd)` at the trajectory's samples, each `(T, 2N)`."""
-    q_d, qd_d = jax.vmap(lambda t: jax.jvp(desired, (t,), (jnp.ones_like(t),)))(trajectory.t)
-    return q_d - trajectory.q, qd_d - trajectory.qd
 
 
 def exact_error(t, e0, edot0, kp=RUN2_KP, kv=RUN2_KV):

@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft import Paper2007, paper, simulate
+from jaxsoft.control import tracking_error
 from jaxsoft.integrate import NONPOSITIVE_LENGTH
 
 
@@ -46,7 +47,7 @@ def test_run2_error_matches_closed_form():
     and N are; the simulated error must match the closed form to ~1e-8 (MODEL.md 4)."""
     traj = paper.run2(gravity=0.0, dt=1e-3, t1=1.0, save_every=10)
     assert traj.message() == "ok"
-    e, _ = paper.tracking_error(paper.run2_desired, traj)
+    e, _ = tracking_error(paper.run2_desired, traj)
     q0, qd0 = paper.initial_state()
     e0 = paper.run2_desired(0.0) - q0
     edot0 = jax.jvp(paper.run2_desired, (0.0,), (1.0,))[1] - qd0
