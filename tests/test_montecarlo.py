@@ -115,36 +115,20 @@ def test_resume_after_interruption_gives_the_uninterrupted_result(reference, tmp
         if info.chunks_done == 2:
             raise KeyboardInterrupt
 
+    def run_in_folder(**changes):
+        return js.montecarlo(
+            MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, **(RUN | changes)
+        )
+
     with pytest.raises(KeyboardInterrupt):
-        js.montecarlo(
-            MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, progress=stop_after_two, **RUN
-        )
-    assert sorted(p.name for p in (tmp_path / "trajectories").iterdir()) == [
-        "chunk_000000.npz",
-        "chunk_000001.npz",
-    ]
+        run_in_folder(progress=stop_after_two)
+    written = sorted(p.name for p in (tmp_path / "trajectories").iterdir())
+    assert written == ["chunk_000000.npz", "chunk_000001.npz"]
     with pytest.raises(FileExistsError):
-        js.montecarlo(MODEL, PARAMS, chunk_size=8, out=tmp_path, store_trajectories=True, **RUN)
+        run_in_folder()
     with pytest.raises(ValueError, match="seed"):
-        js.montecarlo(
-            MODEL,
-            PARAMS,
-            chunk_size=8,
-            out=tmp_path,
-            store_trajectories=True,
-            resume=True,
-            **(RUN | {"seed": 4}),
-        )
-    resumed = js.montecarlo(
-        MODEL,
-        PARAMS,
-        chunk_size=8,
-        out=tmp_path,
-        store_trajectories=True,
-        resume=True,
-        progress=seen.append,
-        **RUN,
-    )
+        run_in_folder(resume=True, seed=4)
+    resumed = run_in_folder(resume=True, progress=seen.append)
     assert [p.chunks_done for p in seen[2:]] == [3, 4, 5]
     assert_same_statistics(resumed, result.arrays())
     assert len(list((tmp_path / "trajectories").iterdir())) == 5

@@ -13,10 +13,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxsoft.integrate import NONFINITE, NONPOSITIVE_LENGTH, OK, STATUS_MESSAGES, simulate
+from jaxsoft.integrate import NONFINITE, NONPOSITIVE_LENGTH, OK, STATUS_MESSAGES, _step_count, simulate
 from jaxsoft.mc import storage
 from jaxsoft.mc.sampling import draw_sample, normalize_inputs, normalize_param_dists
-from jaxsoft.mc.stats import Moments, Tree, bin_counts, histogram_edges, quantiles_from_histogram
+from jaxsoft.mc.stats import Accumulator, histogram_edges, quantiles_from_histogram
 from jaxsoft.params import _FIELDS
 
 # Host memory per unit of `batch_size` samples that the automatic batch size aims for.
@@ -162,8 +162,6 @@ def _positive_int(value, name):
 
 def _gather(array, n_processes):
     """`(P, ...)` stack of each process's `array` (bit-exact for float64 and int64)."""
-    if n_processes == 1:
-        return array[None]
     from jax.experimental import multihost_utils
 
     array = np.ascontiguousarray(array)
@@ -271,8 +269,7 @@ def montecarlo(
             result |= {"qd": traj.qd, "tau": traj.tau}
         return result
 
-    shapes = jax.eval_shape(rollout, jnp.int32(0))  # validates dt, t1, inputs before any work
-    n_times = shapes["q"].shape[0]
+    n_times = _step_count(dt, t1, save_every)[1] + 1  # validates dt, t1 and save_every
     t = np.asarray(jnp.arange(n_times, dtype=dtype) * jnp.asarray(dt * save_every, dtype), float)
     channels = channel_names(n)
     n_channels = len(channels)
@@ -342,18 +339,10 @@ def montecarlo(
             pilot.append(channels_of(outputs, rows)[outputs["code"][rows] == OK])
             if call_first in planned:
                 cached[call_first] = outputs
-        pilot = np.concatenate(pilot)
-        lo, hi = histogram_edges(pilot, n_bins)
-        shape = (n_times, n_channels)
-        counts = np.zeros(shape + (n_bins + 2,), np.int64)
-        vmin, vmax = np.full(shape, np.inf), np.full(shape, -np.inf)
-        failures = np.zeros(len(STATUS_MESSAGES), np.int64)
-        failed = np.zeros(0, np.int64)
-        tree, done = Tree(), 0
+        lo, hi = histogram_edges(np.concatenate(pilot), n_bins)
+        acc, done = Accumulator(lo, hi, n_bins, len(STATUS_MESSAGES), _MAX_FAILED_LISTED), 0
     else:
-        lo, hi, counts, vmin, vmax = (saved[k] for k in ("lo", "hi", "counts", "vmin", "vmax"))
-        failures, failed, done = saved["failures"], saved["failed"], int(saved["done"])
-        tree = Tree.from_arrays(saved["tree_meta"], saved["tree_mean"], saved["tree_m2"])
+        acc, done = Accumulator.from_state(saved, _MAX_FAILED_LISTED), int(saved["done"])
 
     fresh_samples = 0
     for position, chunk in enumerate(my_chunks):
@@ -368,15 +357,8 @@ def montecarlo(
                 unit = call_first + k
                 rows = slice(k * batch_size, min(batch_size, n_samples - unit * batch_size) + k * batch_size)
                 x, code = channels_of(outputs, rows), outputs["code"][rows]
-                ok = code == OK
-                x_ok = x[ok]
-                tree.push(0, unit, Moments.of(x_ok))
-                counts += bin_counts(x_ok, lo, hi, n_bins)
-                if x_ok.shape[0]:
-                    vmin, vmax = np.minimum(vmin, x_ok.min(axis=0)), np.maximum(vmax, x_ok.max(axis=0))
-                failures += np.bincount(code, minlength=len(failures))[: len(failures)]
                 index = unit * batch_size + np.arange(x.shape[0])
-                failed = np.concatenate([failed, index[~ok]])[:_MAX_FAILED_LISTED]
+                acc.add(unit, index, x, code, OK)
                 fresh_samples += x.shape[0]
                 if store_trajectories:
                     stored.append({"index": index} | {k_: v[rows] for k_, v in outputs.items()})
@@ -385,11 +367,7 @@ def montecarlo(
             storage.save_npz(storage.trajectory_path(out, chunk), arrays | {"t": t})
         done = position + 1
         if state_file is not None:
-            meta, mean, m2 = tree.to_arrays((n_times, n_channels))
-            storage.save_state(state_file, fingerprint, {
-                "lo": lo, "hi": hi, "counts": counts, "vmin": vmin, "vmax": vmax, "failures": failures, "failed": failed,
-                "done": done, "tree_meta": meta, "tree_mean": mean, "tree_m2": m2,
-            })  # fmt: skip
+            storage.save_state(state_file, fingerprint, acc.state() | {"done": done})
         if progress is not None:
             elapsed = time.perf_counter() - start
             rate = fresh_samples / elapsed if elapsed > 0 else float("nan")
@@ -398,31 +376,9 @@ def montecarlo(
             eta = (my_total - samples_done) / rate if rate > 0 else float("nan")
             progress(Progress(done, len(my_chunks), samples_done, my_total, elapsed, rate, eta))
 
-    # Combine the processes' partial results (their chunk ranges are contiguous, in order).
-    meta, mean, m2 = tree.to_arrays((n_times, n_channels))
-    sizes = _gather(np.array([meta.shape[0]], np.int64), n_processes)[:, 0]
-    pad = int(sizes.max()) - meta.shape[0]
-    meta = np.concatenate([meta, np.zeros((pad, 3), np.int64)])
-    mean = np.concatenate([mean, np.zeros((pad, n_times, n_channels))])
-    m2 = np.concatenate([m2, np.zeros((pad, n_times, n_channels))])
-    all_meta, all_mean, all_m2 = (_gather(a, n_processes) for a in (meta, mean, m2))
-    merged = Tree()
-    for p in range(n_processes):
-        for i in range(int(sizes[p])):
-            merged.push(
-                int(all_meta[p, i, 0]),
-                int(all_meta[p, i, 1]),
-                Moments(int(all_meta[p, i, 2]), all_mean[p, i], all_m2[p, i]),
-            )
-    total = merged.total((n_times, n_channels))
-    counts = _gather(counts, n_processes).sum(axis=0)
-    vmin = _gather(vmin, n_processes).min(axis=0)
-    vmax = _gather(vmax, n_processes).max(axis=0)
-    failures = _gather(failures, n_processes).sum(axis=0)
-    padded_failed = np.concatenate([failed, np.full(_MAX_FAILED_LISTED - failed.shape[0], -1, np.int64)])
-    all_failed = _gather(padded_failed, n_processes).ravel()
-    failed = np.sort(all_failed[all_failed >= 0])[:_MAX_FAILED_LISTED]
-
+    acc = acc.combined(lambda array: _gather(array, n_processes), n_processes)
+    total = acc.tree.total((n_times, n_channels))
+    lo, hi, counts, vmin, vmax = acc.lo, acc.hi, acc.counts, acc.vmin, acc.vmax
     std = np.sqrt(total.m2 / (total.n - 1)) if total.n > 1 else np.full_like(total.m2, np.nan)
     mean = total.mean if total.n > 0 else np.full_like(total.mean, np.nan)
     values = quantiles_from_histogram(counts, lo, hi, vmin, vmax, quantiles)
@@ -443,8 +399,8 @@ def montecarlo(
         channels=channels,
         n_samples=n_samples,
         n_ok=int(total.n),
-        failures={name: int(failures[code]) for code, name in names.items()},
-        failed_samples=tuple(int(i) for i in failed),
+        failures={name: int(acc.codes[code]) for code, name in names.items()},
+        failed_samples=tuple(int(i) for i in acc.failed),
         mean=mean,
         std=std,
         min=np.where(np.isfinite(vmin), vmin, np.nan),

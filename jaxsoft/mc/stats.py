@@ -137,3 +137,72 @@ def quantiles_from_histogram(counts, lo, hi, vmin, vmax, quantiles):
         value = left + t * (right - left)
         out[k] = np.clip(np.where(n > 0, value, np.nan), vmin, vmax)
     return out
+
+
+class Accumulator:
+    """Everything streamed so far over samples `x` `(b, T, C)`: the moments tree, the
+    histogram on edges `lo`, `hi` `(T, C)`, exact extrema (over successful rollouts), the
+    count of each status code and the first `n_listed` failed sample indices."""
+
+    def __init__(self, lo, hi, n_bins, n_codes, n_listed=20):
+        self.lo, self.hi, self.n_bins, self.n_listed = lo, hi, n_bins, n_listed
+        self.tree = Tree()
+        self.counts = np.zeros(lo.shape + (n_bins + 2,), np.int64)
+        self.vmin, self.vmax = np.full(lo.shape, np.inf), np.full(lo.shape, -np.inf)
+        self.codes = np.zeros(n_codes, np.int64)
+        self.failed = np.zeros(0, np.int64)
+
+    def add(self, unit, index, x, code, ok_code=0):
+        """Unit `unit`: samples `index` `(b,)`, values `x` `(b, T, C)`, status `code` `(b,)`."""
+        ok = code == ok_code
+        x_ok = x[ok]
+        self.tree.push(0, unit, Moments.of(x_ok))
+        self.counts += bin_counts(x_ok, self.lo, self.hi, self.n_bins)
+        if x_ok.shape[0]:
+            self.vmin = np.minimum(self.vmin, x_ok.min(axis=0))
+            self.vmax = np.maximum(self.vmax, x_ok.max(axis=0))
+        self.codes += np.bincount(code, minlength=len(self.codes))[: len(self.codes)]
+        self.failed = np.concatenate([self.failed, index[~ok]])[: self.n_listed]
+
+    _ARRAYS = ("lo", "hi", "counts", "vmin", "vmax", "codes", "failed")
+
+    def state(self):
+        """The accumulator as a dict of arrays (for checkpoints)."""
+        meta, mean, m2 = self.tree.to_arrays(self.lo.shape)
+        return {name: getattr(self, name) for name in self._ARRAYS} | {
+            "tree_meta": meta,
+            "tree_mean": mean,
+            "tree_m2": m2,
+        }
+
+    @classmethod
+    def from_state(cls, arrays, n_listed=20):
+        acc = cls(arrays["lo"], arrays["hi"], arrays["counts"].shape[-1] - 2, len(arrays["codes"]), n_listed)
+        for name in cls._ARRAYS:
+            setattr(acc, name, arrays[name])
+        acc.tree = Tree.from_arrays(arrays["tree_meta"], arrays["tree_mean"], arrays["tree_m2"])
+        return acc
+
+    def combined(self, gather, n_processes):
+        """All processes' accumulators merged, in process order (their units are
+        contiguous and increasing): `gather(array)` stacks every process's array."""
+        if n_processes == 1:
+            return self
+        meta, mean, m2 = self.tree.to_arrays(self.lo.shape)
+        sizes = gather(np.array([meta.shape[0]], np.int64))[:, 0]
+        pad = int(sizes.max()) - meta.shape[0]
+        padded = [np.concatenate([a, np.zeros((pad,) + a.shape[1:], a.dtype)]) for a in (meta, mean, m2)]
+        all_meta, all_mean, all_m2 = (gather(a) for a in padded)
+        out = Accumulator(self.lo, self.hi, self.n_bins, len(self.codes), self.n_listed)
+        for p, size in enumerate(sizes):
+            for i in range(int(size)):
+                level, start, n = (int(v) for v in all_meta[p, i])
+                out.tree.push(level, start, Moments(n, all_mean[p, i], all_m2[p, i]))
+        out.counts = gather(self.counts).sum(axis=0)
+        out.vmin, out.vmax = gather(self.vmin).min(axis=0), gather(self.vmax).max(axis=0)
+        out.codes = gather(self.codes).sum(axis=0)
+        failed = gather(
+            np.concatenate([self.failed, np.full(self.n_listed - len(self.failed), -1, np.int64)])
+        )
+        out.failed = np.sort(failed[failed >= 0])[: self.n_listed]
+        return out
