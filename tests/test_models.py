@@ -1,0 +1,174 @@
+"""The dynamics of both models: fast path against the autodiff oracle, derivatives
+against finite differences, JAX transformations, float32, and the power balance.
+
+Protects: `acceleration` (vs `dynamics.acceleration_autodiff`, N = 1, 2, 3, 5),
+`potential_forces` and `jax.jacfwd(acceleration)` (vs finite differences), jit / vmap /
+grad compatibility (vmap over states and over `Params`), float32 accuracy, and the
+Coriolis term through `d/dt (K + P) = qd^T (tau - D qd)`.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsoft
+from jaxsoft.dynamics import acceleration_autodiff
+
+MODELS = {"pcc": jaxsoft.PCC, "paper2007": jaxsoft.Paper2007}
+KAPPA_RANGE = {"pcc": 6.0, "paper2007": 3.0}
+
+
+def random_params(rng, n):
+    return jaxsoft.Params(
+        mass=rng.uniform(0.1, 1.0, n),
+        kb=rng.uniform(1e-3, 0.1, n),
+        ke=rng.uniform(1.0, 20.0, n),
+        rest_length=rng.uniform(0.2, 0.5, n),
+        damping=rng.uniform(0.0, 0.5, 2 * n),
+        gravity=9.81,
+    )
+
+
+def random_batch(kind, n, count, seed):
+    """`(params, q, qd, tau)`: `count` random states, shape `(count, 2N)`, one Params."""
+    rng = np.random.default_rng(seed)
+    k = KAPPA_RANGE[kind]
+    q = np.concatenate([rng.uniform(0.15, 0.6, (count, n)), rng.uniform(-k, k, (count, n))], axis=1)
+    qd = rng.normal(0.0, 1.0, (count, 2 * n))
+    tau = rng.normal(0.0, 0.5, (count, 2 * n))
+    return random_params(rng, n), jnp.asarray(q), jnp.asarray(qd), jnp.asarray(tau)
+
+
+def rel(a, b):
+    """Norm-wise relative difference `max|a - b| / max|b|`."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return np.max(np.abs(a - b)) / np.max(np.abs(b))
+
+
+def central_difference(f, x, h):
+    """Fourth-order central difference of `f` at `x`, one column per component of x."""
+    cols = []
+    for i in range(x.shape[0]):
+        e = jnp.zeros_like(x).at[i].set(h)
+        cols.append((-f(x + 2 * e) + 8 * f(x + e) - 8 * f(x - e) + f(x - 2 * e)) / (12 * h))
+    return jnp.stack(cols, axis=-1)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5])
+@pytest.mark.parametrize("kind", list(MODELS))
+def test_acceleration_matches_autodiff_oracle(kind, n):
+    model = MODELS[kind](n_sections=n)
+    params, q, qd, tau = random_batch(kind, n, count=4, seed=n)
+
+    def both(q_, qd_, tau_):
+        return model.acceleration(params, q_, qd_, tau_), acceleration_autodiff(model, params, q_, qd_, tau_)
+
+    fast, oracle = jax.jit(jax.vmap(both))(q, qd, tau)
+    for i in range(q.shape[0]):
+        assert rel(fast[i], oracle[i]) <= 1e-10, f"{kind} N={n} at q={q[i]}: {fast[i]} vs {oracle[i]}"
+
+
+@pytest.mark.parametrize("kind", list(MODELS))
+def test_potential_forces_match_finite_differences(kind):
+    model = MODELS[kind](n_sections=3)
+    params, qs, _, _ = random_batch(kind, 3, count=2, seed=7)
+    energies = jax.jit(lambda q: jnp.stack(model.energy_terms(params, q)))
+    forces = jax.jit(lambda q: jnp.stack(model.potential_forces(params, q)))
+    for q in qs:
+        fd = central_difference(energies, q, 1e-4)
+        for name, a, e in zip("GBE", forces(q), fd):
+            scale = np.max(np.abs(np.asarray(forces(q))))
+            assert np.max(np.abs(a - e)) <= 1e-8 * scale, f"{kind} {name} at {q}: {a} vs FD {e}"
+
+
+@pytest.mark.parametrize("kind", list(MODELS))
+def test_acceleration_jacobian_matches_finite_differences(kind):
+    model = MODELS[kind](n_sections=3)
+    params, qs, qds, taus = random_batch(kind, 3, count=1, seed=8)
+    q, qd, tau = qs[0], qds[0], taus[0]
+    # d qdd / d[q, qd]: the Jacobian an implicit integrator or a sensitivity analysis uses.
+    accel = jax.jit(lambda y: model.acceleration(params, y[:6], y[6:], tau))
+    y = jnp.concatenate([q, qd])
+    jac = jax.jit(jax.jacfwd(accel))(y)
+    fd = central_difference(accel, y, 1e-4)
+    assert rel(jac, fd) <= 1e-7, f"{kind}: jacfwd vs FD relative difference {rel(jac, fd):.2g}"
+
+
+@pytest.mark.parametrize("kind", list(MODELS))
+def test_jit_vmap_grad(kind):
+    model = MODELS[kind](n_sections=3)
+    params, q, qd, tau = random_batch(kind, 3, count=3, seed=9)
+    single = jax.jit(model.acceleration)
+    expected = np.stack([single(params, q[i], qd[i], tau[i]) for i in range(3)])
+    # vmap over states
+    batched = jax.jit(jax.vmap(model.acceleration, in_axes=(None, 0, 0, 0)))(params, q, qd, tau)
+    np.testing.assert_allclose(batched, expected, rtol=1e-12, atol=1e-12 * np.max(np.abs(expected)))
+    # vmap over Params: three parameter sets, one state
+    rng = np.random.default_rng(10)
+    plist = [random_params(rng, 3) for _ in range(3)]
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *plist)
+    over_params = jax.jit(jax.vmap(model.acceleration, in_axes=(0, None, None, None)))(stacked, q[0], qd[0], tau[0])
+    for i, p in enumerate(plist):
+        one = single(p, q[0], qd[0], tau[0])
+        np.testing.assert_allclose(over_params[i], one, rtol=1e-12, atol=1e-12 * np.max(np.abs(one)))
+
+    # grad through acceleration w.r.t. the parameters and the state, against FD
+    @jax.jit
+    def loss(p, q_):
+        return jnp.sum(model.acceleration(p, q_, qd[0], tau[0]) ** 2)
+
+    g_params, g_q = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, q[0])
+    for leaf in jax.tree_util.tree_leaves(g_params):
+        assert np.all(np.isfinite(leaf))
+    kb_fd = central_difference(lambda kb: loss(params.replace(kb=kb), q[0])[None], params.kb, 1e-6)[0]
+    assert rel(g_params.kb, kb_fd) <= 1e-6
+    q_fd = central_difference(lambda q_: loss(params, q_)[None], q[0], 1e-5)[0]
+    assert rel(g_q, q_fd) <= 1e-6
+
+
+@pytest.mark.parametrize("kind", list(MODELS))
+def test_float32_close_to_float64(kind):
+    model = MODELS[kind](n_sections=3)
+    params, q, qd, tau = random_batch(kind, 3, count=3, seed=12)
+
+    def everything(p, q_, qd_, tau_):
+        return (
+            jnp.stack(model.energy_terms(p, q_)),
+            model.mass_matrix(p, q_),
+            model.acceleration(p, q_, qd_, tau_),
+        )
+
+    f = jax.jit(jax.vmap(everything, in_axes=(None, 0, 0, 0)))
+    out64 = f(params, q, qd, tau)
+    out32 = f(params.astype(jnp.float32), *(x.astype(jnp.float32) for x in (q, qd, tau)))
+    for name, a32, a64 in zip(("energies", "M", "acceleration"), out32, out64):
+        assert a32.dtype == jnp.float32, f"{kind} {name} is {a32.dtype} for float32 input"
+        assert np.all(np.isfinite(a32)), f"{kind} {name} non-finite in float32"
+        for i in range(3):
+            assert rel(a32[i], a64[i]) <= 1e-4, f"{kind} {name} float32 vs float64: {rel(a32[i], a64[i]):.2g}"
+
+
+@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("kind", list(MODELS))
+def test_power_balance(kind, n):
+    """d/dt (K + P) along the motion equals qd^T (tau - D qd): holds only if the
+    Coriolis / centripetal term is right (it does no work), independent of the oracle."""
+    model = MODELS[kind](n_sections=n)
+    params, q, qd, tau = random_batch(kind, n, count=4, seed=13 + n)
+
+    def balance(q_, qd_, tau_):
+        qdd = model.acceleration(params, q_, qd_, tau_)
+
+        def energy(y):
+            return model.total_energy(params, y[: 2 * n], y[2 * n :])
+
+        y, ydot = jnp.concatenate([q_, qd_]), jnp.concatenate([qd_, qdd])
+        # The two parts of dH/dt separately, to set the scale of the cancellation.
+        grad = jax.grad(energy)(y)
+        power_in = qd_ @ (tau_ - params.damping * qd_)
+        return grad @ ydot, power_in, jnp.abs(grad[: 2 * n] @ qd_) + jnp.abs(grad[2 * n :] @ qdd)
+
+    dH, power_in, scale = jax.jit(jax.vmap(balance))(q, qd, tau)
+    err = np.abs(np.asarray(dH - power_in)) / np.asarray(scale)
+    assert np.all(err <= 1e-11), f"{kind} N={n}: power balance relative error {err}"
