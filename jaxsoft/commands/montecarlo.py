@@ -86,7 +86,7 @@ def run(args) -> int:
         out=out,
         resume=args.resume,
         overwrite=args.force,
-        progress=ProgressBar(),
+        progress=ProgressBar() if jax.process_index() == 0 else None,
         describe=describe,
         **kwargs,
     )

@@ -14,7 +14,8 @@ Layout (every table optional except `[run]`; see `examples/montecarlo_*.toml`):
                      batch_size, chunk_size, quantiles, n_bins, store_trajectories
     [plots]          histograms = channel names (`d1`, `kappa3`, `tip_x`, ...) at t1
 
-Relative paths are relative to the run file's folder.
+Relative paths are relative to the run file's folder. `dtype = "float64"` turns on
+`jax_enable_x64` (process-wide), as float64 rollouts need it.
 """
 
 from __future__ import annotations
