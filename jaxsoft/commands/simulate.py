@@ -298,7 +298,7 @@ def run(args) -> int:
 
     from jaxsoft import io, plot
     from jaxsoft.control import tracking_error
-    from jaxsoft.integrate import NONFINITE, simulate_in_chunks, stable_dt
+    from jaxsoft.integrate import NONFINITE, fastest_mode, simulate_in_chunks
 
     config_path = Path(args.config)
     out = Path(args.out) if args.out else config_path.parent / f"{config_path.stem}_simulate"
@@ -329,8 +329,13 @@ def run(args) -> int:
     print(f"simulate: wrote {out / LOG_NAME} (+ .json) and {len(outputs) - 2} plots in {out}")
     if traj.ok:
         return 0
+    omega = float(fastest_mode(model, params, spec["q0"]))
     hint = ""
-    if int(traj.status.code) == NONFINITE:
-        hint = f"; at q0 the fastest mode suggests dt <= {stable_dt(model, params, spec['q0']):.3g} s"
+    if runargs["dt"] * omega > 2.0 or int(traj.status.code) == NONFINITE:
+        # RK4 is stable for omega dt below about 2.8; 0.5 keeps it accurate.
+        hint = (
+            f"; the fastest mode at q0 has omega = {omega:.4g} rad/s, omega dt = {runargs['dt'] * omega:.3g}: "
+            f"try a smaller dt (<= {0.5 / omega:.3g} s)"
+        )
     print(f"simulate: rollout {traj.message()}{hint} (samples after the failure are NaN)", file=sys.stderr)
     return 1
