@@ -4,7 +4,8 @@
 
 The logs are 10 s at 100 Hz (about 250 KiB each); `make(...)` also builds other
 durations and rates in memory (the benchmark's 1 kHz log). Each log is simulated with `jaxsoft.simulate` (RK4, dt = 1 ms) through multisine inputs
-around a gravity-supporting offset, then Gaussian noise of 1 % of each channel's standard
+around a gravity-supporting offset, sampled at the log's rate and linearly interpolated
+in between (`InputTable`: a log holds tau only at its samples, and the fit assumes this), then Gaussian noise of 1 % of each channel's standard
 deviation is added to q (40 dB SNR). Writes `data/<name>.csv` + `.json` (with the noise
 level) and `data/<name>_true_params.json`.
 """
@@ -20,7 +21,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxsoft import PCC, Params, simulate  # noqa: E402
+from jaxsoft import PCC, InputTable, Params, simulate  # noqa: E402
 from jaxsoft.io import write_json, write_log  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -55,7 +56,9 @@ def make(params=TRUE, model=None, seed=0, duration=10.0, dt=1e-3, save_every=1, 
     """Simulate and add noise. **Returns:** `(t, q_noisy, tau, noise_std (6,), q_clean)`."""
     model = model or PCC(3)
     q0 = jnp.concatenate([params.rest_length, jnp.zeros(3)])
-    traj = simulate(model, params, q0, jnp.zeros(6), multisine(seed), dt=dt, t1=duration, save_every=save_every)
+    t = jnp.arange(int(round(duration / (dt * save_every))) + 1) * (dt * save_every)
+    table = InputTable(t, jax.vmap(multisine(seed), (0, None, None))(t, q0, q0))
+    traj = simulate(model, params, q0, jnp.zeros(6), table, dt=dt, t1=duration, save_every=save_every)
     if not bool(traj.ok):
         raise RuntimeError(f"synthetic rollout failed: {traj.message()}")
     q = np.asarray(traj.q)

@@ -8,7 +8,7 @@ import time
 import tomllib
 from pathlib import Path
 
-FIT_KEYS = ("segment_s", "free_states", "holdout", "open_loop", "window_s", "omega_dt", "max_iter", "jacobian")
+FIT_KEYS = ("segment_s", "free_states", "holdout", "open_loop", "window_s", "omega_dt", "max_iter", "ftol", "jacobian")
 
 
 def register(subparsers):

@@ -162,6 +162,7 @@ def fit(
     window_s=0.05,
     omega_dt=0.5,
     max_iter=40,
+    ftol=1e-6,
     jacobian="fd",
     callback=None,
 ):
@@ -185,6 +186,8 @@ def fit(
     - `jacobian`: `"fd"` (vmapped forward differences of the rollout, default: compiles and
       runs about twice as fast) or `"jvp"` (`jax.jacfwd` through the rollout, exact).
     - `omega_dt`: RK4 sub-steps are chosen so that `omega_max h <= omega_dt`.
+    - `max_iter`, `ftol`: Levenberg-Marquardt stops after `max_iter` iterations or when
+      an accepted step lowers the cost by less than `ftol` (relative).
     - `callback(iteration, cost, lam, step)`: progress.
 
     **Returns:** a `FitResult`.
@@ -226,7 +229,7 @@ def fit(
         seg = output_error.make_segments(logs, length, n_sub, noise, window_s, span)
         y0 = np.asarray(seg.y0) if y0 is None or y0.shape != seg.y0.shape else y0
         problem = _problem(model, free, free_states, jacobian, seg, template, prior_mean, prior_std, lower, upper)
-        solution = solvers.levenberg_marquardt(problem, theta, y0, max_iter=max_iter, callback=callback)
+        solution = solvers.levenberg_marquardt(problem, theta, y0, max_iter=max_iter, ftol=ftol, callback=callback)
         theta, y0 = solution["theta"], solution["y0"]
         n_sub_final, _ = output_error.substeps(model, free.unpack(jnp.asarray(theta), template), logs, omega_dt)
         if n_sub_final <= n_sub:
@@ -247,7 +250,7 @@ def fit(
         "noise_std": [np.asarray(x).tolist() for x in noise],
         "equation_error": None if info is None else {k: v for k, v in info.items() if k != "warnings"},
     }
-    fit_metrics, traces = _fit_metrics(model, free, theta, y0, seg, template, logs, noise)
+    fit_metrics, traces = _fit_metrics(np.asarray(solution["blocks"]["r"]), seg, logs, noise)
     metrics["fit"] = fit_metrics
     clock["predict"] = time.perf_counter()
     predictions = []
@@ -305,17 +308,12 @@ def _problem(model, free, free_states, jacobian, seg, base, prior_mean, prior_st
             model, free, free_states, jacobian, jnp.asarray(theta), jnp.asarray(y0), seg, base
         )
 
-    def cost(theta, y0):
-        r = output_error.residuals(model, free, jnp.asarray(theta), jnp.asarray(y0), seg, base)
-        return float(jnp.sum(r**2))
-
-    return solvers.Problem(blocks, cost, free_states, prior_mean, prior_std, lower, upper)
+    return solvers.Problem(blocks, free_states, prior_mean, prior_std, lower, upper)
 
 
-def _fit_metrics(model, free, theta, y0, seg, base, logs, noise):
-    """NRMSE and residual RMS per channel of the multiple-shooting fit, per log, and the
-    fitted segments as full-length traces (NaN between segments)."""
-    r = np.asarray(output_error.residuals(model, free, jnp.asarray(theta), jnp.asarray(y0), seg, base))
+def _fit_metrics(r, seg, logs, noise):
+    """NRMSE and residual RMS per channel of the multiple-shooting fit (weighted residuals
+    `r` `(S, R)`), per log, and the fitted segments as full-length traces (NaN elsewhere)."""
     weight = np.asarray(seg.weight)
     q = np.asarray(seg.q)
     err = r.reshape(q.shape) / weight[:, None, :]

@@ -123,52 +123,46 @@ def _segment_residual(model, free, theta, y0, tau_half, q, weight, h, base, n_su
     return jnp.where(bad, jnp.inf, r)
 
 
-@functools.partial(jax.jit, static_argnums=(0, 1))
-def residuals(model, free, theta, y0, seg, base):
-    """Weighted residuals `(S, L 2N)` (dimensionless) of all segments."""
-    fn = lambda y, tau, q, w: _segment_residual(model, free, theta, y, tau, q, w, seg.h, base, seg.n_sub)
-    return jax.vmap(fn)(y0, seg.tau_half, seg.q, seg.weight)
-
-
 FD_STEP = 1e-6  # forward differences: relative step (theta is log-space, so relative too)
 
 
-def _jacobian(f, r0, theta, y, free_states, method):
-    """Jacobian of `f(theta, y)` (value `r0` there) by forward mode (`"jvp"`, `jax.jacfwd`)
-    or vmapped forward differences (`"fd"`: only the primal rollout is compiled, which
-    compiles about twice as fast and runs about twice as fast; about 1e-6 relative error)."""
+def _value_and_jacobian(f, x, method):
+    """`f(x)` and its Jacobian `(R, X)`: forward mode (`"jvp"`, exact) or forward
+    differences (`"fd"`, about 1e-6 relative error), each one vmapped batch of rollouts
+    (the primal included), so the rollout is compiled once."""
+    basis = jnp.eye(x.shape[0], dtype=x.dtype)
     if method == "jvp":
-        return jax.jacfwd(f, argnums=(0, 1) if free_states else 0)(theta, y)
-    x = jnp.concatenate([theta, y]) if free_states else theta
+        r, jac = jax.vmap(lambda v: jax.jvp(f, (x,), (v,)), out_axes=(None, 0))(basis)
+        return r, jac.T
     step = FD_STEP * jnp.maximum(1.0, jnp.abs(x))
-    P = theta.shape[0]
-
-    def at(x_):
-        return f(x_[:P], x_[P:] if free_states else y)
-
-    shifted = jax.vmap(at)(x[None, :] + jnp.eye(x.shape[0], dtype=x.dtype) * step[:, None])
-    jac = ((shifted - r0[None, :]) / step[:, None]).T
-    return (jac[:, :P], jac[:, P:]) if free_states else jac
+    points = jnp.concatenate([x[None, :], x[None, :] + basis * step[:, None]])
+    values = jax.vmap(f)(points)
+    return values[0], ((values[1:] - values[0][None, :]) / step[:, None]).T
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1, 2, 3))
 def normal_equations(model, free, free_states, method, theta, y0, seg, base):
-    """Gauss-Newton blocks of all segments; `method` `"jvp"` or `"fd"` (see `_jacobian`).
+    """Weighted residuals and Gauss-Newton blocks of all segments; `method` `"jvp"` or `"fd"`.
 
-    **Returns:** dict with `cost` (sum of squares), `r` `(S, R)`, `Htt` `(P, P)`,
-    `gt` `(P,)`, and with `free_states`: `Hty` `(S, P, 4N)`, `Hyy` `(S, 4N, 4N)`, `gy` `(S, 4N)`.
+    **Returns:** dict with `cost` (sum of squares, inf if a rollout failed), `r` `(S, R)`,
+    `Htt` `(P, P)`, `gt` `(P,)`, and with `free_states`: `Hty` `(S, P, 4N)`, `Hyy`
+    `(S, 4N, 4N)`, `gy` `(S, 4N)`.
     """
+    P = theta.shape[0]
 
     def one(y, tau, q, w):
-        f = lambda th, y_: _segment_residual(model, free, th, y_, tau, q, w, seg.h, base, seg.n_sub)
-        r = f(theta, y)
-        return r, _jacobian(f, r, theta, y, free_states, method)
+        def f(x):
+            y_ = x[P:] if free_states else y
+            return _segment_residual(model, free, x[:P], y_, tau, q, w, seg.h, base, seg.n_sub)
+
+        x = jnp.concatenate([theta, y]) if free_states else theta
+        return _value_and_jacobian(f, x, method)
 
     r, jac = jax.vmap(one)(y0, seg.tau_half, seg.q, seg.weight)
-    Jt = jac[0] if free_states else jac
+    Jt = jac[..., :P]
     out = {"cost": jnp.sum(r**2), "r": r, "Htt": jnp.einsum("srp,srk->pk", Jt, Jt), "gt": jnp.einsum("srp,sr->p", Jt, r)}
     if free_states:
-        Jy = jac[1]
+        Jy = jac[..., P:]
         out.update(
             Hty=jnp.einsum("srp,sry->spy", Jt, Jy), Hyy=jnp.einsum("srx,sry->sxy", Jy, Jy), gy=jnp.einsum("sry,sr->sy", Jy, r)
         )

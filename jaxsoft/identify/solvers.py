@@ -15,12 +15,11 @@ import numpy as np
 
 @dataclasses.dataclass
 class Problem:
-    """What the solver needs: `blocks(theta, y0) -> dict` (see `normal_equations`),
-    `cost(theta, y0) -> float` (inf if the rollout fails), `prior_mean`, `prior_std`
-    `(P,)` on `exp(theta)` (NaN where none), `lower`, `upper` `(P,)` bounds on theta."""
+    """What the solver needs: `blocks(theta, y0) -> dict` (see `normal_equations`; its
+    `cost` is inf if a rollout fails), `prior_mean`, `prior_std` `(P,)` on `exp(theta)`
+    (NaN where none), `lower`, `upper` `(P,)` bounds on theta."""
 
     blocks: object
-    cost: object
     free_states: bool
     prior_mean: np.ndarray
     prior_std: np.ndarray
@@ -60,12 +59,14 @@ def assemble(problem, blocks, theta):
     return H, np.concatenate([gt, gy.reshape(-1)]), cost
 
 
-def levenberg_marquardt(problem, theta, y0, *, max_iter=40, ftol=1e-9, xtol=1e-8, lam=1e-3, callback=None):
+def levenberg_marquardt(problem, theta, y0, *, max_iter=40, ftol=1e-7, xtol=1e-7, lam=1e-3, callback=None):
     """Minimise the sum of squares from `(theta (P,), y0 (S, 4N))`.
 
     Marquardt's scaling (`H + lam diag(H)`), lam x10 on a rejected step (a failed
-    rollout counts as rejected), /10 on an accepted one. Stops when the relative cost
-    decrease falls below `ftol`, the step below `xtol`, or after `max_iter`.
+    rollout counts as rejected), /10 on an accepted one. Each trial point is evaluated
+    with its Jacobian (one compiled function; an accepted trial, the usual case, needs
+    no second evaluation). Stops when the relative cost decrease falls below `ftol`,
+    the step below `xtol`, or after `max_iter`.
 
     **Returns:** dict `theta`, `y0`, `cost`, `history` (cost per accepted iterate),
     `iterations`, `converged` (bool), `message`, `blocks` (at the solution), `seconds`.
@@ -91,8 +92,9 @@ def levenberg_marquardt(problem, theta, y0, *, max_iter=40, ftol=1e-9, xtol=1e-8
             step = -np.linalg.solve(H + lam * np.diag(diag), g)
             theta_new = np.clip(theta + step[:P], problem.lower, problem.upper)
             y0_new = y0 + step[P:].reshape(y0.shape) if problem.free_states else y0
-            cost_new = float(problem.cost(theta_new, y0_new)) + prior_terms(problem, theta_new)[0]
-            if np.isfinite(cost_new) and cost_new < cost:
+            trial = problem.blocks(theta_new, y0_new)
+            H_new, g_new, cost_new = assemble(problem, trial, theta_new)
+            if np.isfinite(cost_new) and cost_new < cost and np.all(np.isfinite(H_new)):
                 accepted = True
                 break
             lam *= 10.0
@@ -101,13 +103,11 @@ def levenberg_marquardt(problem, theta, y0, *, max_iter=40, ftol=1e-9, xtol=1e-8
             break
         decrease = (cost - cost_new) / cost
         step_size = float(np.max(np.abs(theta_new - theta)))
-        theta, y0, cost = theta_new, y0_new, cost_new
+        theta, y0, cost, blocks, H, g = theta_new, y0_new, cost_new, trial, H_new, g_new
         lam = max(lam / 10.0, 1e-12)
         history.append(cost)
         if callback is not None:
             callback(iteration, cost, lam, step_size)
-        blocks = problem.blocks(theta, y0)
-        H, g, _ = assemble(problem, blocks, theta)
         if decrease < ftol or step_size < xtol:
             converged, message = True, "converged (cost or step below tolerance)"
             break

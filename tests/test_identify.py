@@ -1,0 +1,134 @@
+"""Identification: recovery from noisy logs, interval coverage, mismatched models, CLI.
+
+The fits use a one-section PCC arm (10 s at 50 Hz, 1 % noise on q) so that one compiled
+rollout serves every test in the file; `data/make_synthetic.py` and the bundled logs
+exercise three sections (see identify/README.md and benchmarks/bench_identify.py).
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.signal import savgol_filter
+
+from jaxsoft import PCC, InputTable, Paper2007, Params, simulate
+from jaxsoft.cli import main
+from jaxsoft.identify import fit
+from jaxsoft.identify.equation_error import initialize, savgol
+from jaxsoft.identify.parameterization import FreeSet
+from jaxsoft.io import Log, write_log
+
+MODEL = PCC(1)
+TRUE = Params(mass=[0.4], kb=2.0, ke=600.0, rest_length=0.35, damping=[1.0, 0.05])
+DT, DURATION = 0.02, 10.0
+MASS = {"section_mass_kg": [0.4]}
+
+
+def inputs(seed=0):
+    rng = np.random.default_rng(seed)
+    freq = jnp.asarray(rng.uniform(0.2, 2.5, (4, 2)))
+    phase = jnp.asarray(rng.uniform(0, 2 * np.pi, (4, 2)))
+    offset, amp = jnp.array([8.0, 2.0]), jnp.array([1.5, 0.25])
+    return lambda t, q, qd: offset + amp * jnp.sum(jnp.sin(2 * jnp.pi * freq * t + phase), axis=0)
+
+
+def clean_log(model=MODEL, params=TRUE, omega_dt=None):
+    """Simulated through the inputs sampled at the log's rate and linearly interpolated:
+    the input model the fit assumes (a log records tau only at its samples)."""
+    q0 = jnp.concatenate([params.rest_length, jnp.zeros(1)])
+    t = np.arange(int(round(DURATION / DT)) + 1) * DT
+    table = InputTable(jnp.asarray(t), jax.vmap(inputs(), (0, None, None))(jnp.asarray(t), q0, q0))
+    traj = simulate(model, params, q0, jnp.zeros(2), table, dt=1e-3, t1=DURATION, save_every=int(DT / 1e-3))
+    assert bool(traj.ok), traj.message()
+    return np.asarray(traj.t), np.asarray(traj.q), np.asarray(traj.tau)
+
+
+@pytest.fixture(scope="module")
+def clean():
+    return clean_log()
+
+
+def noisy(clean, seed, fraction=0.01):
+    t, q, tau = clean
+    sigma = fraction * np.std(q, axis=0)
+    q = q + np.random.default_rng(seed).normal(size=q.shape) * sigma
+    return Log(t=t, q=q, tau=tau, qd=None, meta={**MASS, "noise_std": sigma.tolist()}, source=f"seed{seed}")
+
+
+def test_savgol_matches_scipy():
+    x = np.random.default_rng(0).normal(size=(200, 3)).cumsum(axis=0)
+    for deriv in range(3):
+        ours = savgol(x, 15, 4, deriv, 0.01)
+        ref = savgol_filter(x, 15, 4, deriv=deriv, delta=0.01, axis=0, mode="interp")
+        np.testing.assert_allclose(ours, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+
+def test_equation_error_is_exact_on_clean_data(clean):
+    """The regressor is exact: noise-free data give the truth up to derivative error."""
+    t, q, tau = clean
+    log = Log(t=t, q=q, tau=tau, qd=None, meta=MASS, source="clean")
+    base = TRUE.replace(kb=1.0, ke=100.0, rest_length=0.3, damping=0.1)
+    est, info = initialize(MODEL, [log], FreeSet(("kb", "ke", "rest_length", "damping"), 1), base)
+    assert info["rank"] == 5 and not info["warnings"]
+    for name, tol in (("kb", 1e-2), ("ke", 1e-2), ("rest_length", 1e-4), ("damping", 5e-2)):
+        np.testing.assert_allclose(getattr(est, name), getattr(TRUE, name), rtol=tol, err_msg=name)
+
+
+def test_recovers_truth_from_three_times_away(clean):
+    start = TRUE.replace(kb=3 * TRUE.kb, ke=TRUE.ke / 3, rest_length=3 * TRUE.rest_length, damping=3 * TRUE.damping)
+    result = fit(noisy(clean, 0), model=MODEL, init=start, open_loop=False)
+    assert result.converged, result.message
+    for name, tol in (("kb", 0.02), ("ke", 0.02), ("rest_length", 0.02), ("damping", 0.10)):
+        np.testing.assert_allclose(getattr(result.params, name), getattr(TRUE, name), rtol=tol, err_msg=name)
+    assert 0.8 < result.metrics["chi2_per_dof"] < 1.2  # residuals at the noise level
+    assert not result.warnings
+
+
+def test_intervals_cover_truth_in_at_least_16_of_20_seeds(clean):
+    """Gauss-Newton 95 % intervals: each parameter's interval holds the truth in >= 16 of
+    20 noise seeds (binomial(20, 0.95): P(< 16) = 0.3 %)."""
+    hits = {name: 0 for name in ("kb", "ke", "rest_length", "damping")}
+    for seed in range(20):
+        result = fit(noisy(clean, 100 + seed), model=MODEL, init=TRUE, open_loop=False)
+        for name in hits:
+            inside = (result.ci95_low[name] <= np.asarray(getattr(TRUE, name))) & (
+                np.asarray(getattr(TRUE, name)) <= result.ci95_high[name]
+            )
+            hits[name] += int(np.all(inside))
+    assert min(hits.values()) >= 16, hits
+
+
+def test_mismatched_model_converges_and_reports_misfit():
+    """Data from Paper2007 (another kinematics and bending law) fitted with PCC."""
+    paper = Paper2007(1)
+    t, q, tau = clean_log(paper, TRUE.replace(kb=8.0))
+    sigma = 0.01 * np.std(q, axis=0)
+    log = Log(t=t, q=q + np.random.default_rng(5).normal(size=q.shape) * sigma, tau=tau, qd=None,
+              meta={**MASS, "noise_std": sigma.tolist()}, source="paper2007")
+    result = fit(log, model=MODEL, free=("kb", "ke", "rest_length", "damping"))
+    assert result.converged, result.message
+    assert result.metrics["chi2_per_dof"] > 2.0  # the misfit is reported, not hidden
+    prediction = result.metrics["predictions"][0]
+    assert prediction["ok"] and np.all(np.isfinite(prediction["nrmse"]))
+    assert np.all(np.isfinite(result.std_error["kb"]))
+
+
+def test_cli_end_to_end(tmp_path, clean):
+    log = noisy(clean, 7)
+    write_log(tmp_path / "arm.csv", log.t, log.q, log.tau, metadata=log.meta)
+    job = tmp_path / "job.toml"
+    job.write_text('free = ["kb", "ke", "rest_length", "damping"]\n[fit]\nsegment_s = 0.5\n')
+    before = (tmp_path / "arm.csv").read_bytes()
+    out = tmp_path / "run"
+    assert main(["identify", str(tmp_path / "arm.csv"), "--config", str(job), "--out", str(out)]) == 0
+    params = json.loads((out / "params.json").read_text())
+    restored = Params(**{k: params[k] for k in ("mass", "kb", "ke", "rest_length", "damping", "gravity")})
+    np.testing.assert_allclose(restored.kb, TRUE.kb, rtol=0.02)
+    assert params["free"] == ["kb[1]", "ke[1]", "rest_length[1]", "damping[1]", "damping[2]"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["converged"] and metrics["predictions"][0]["kind"] == "open_loop"
+    assert {p.name for p in out.glob("*.png")} == {"loss.png", "fit_0.png", "residuals_0.png", "open_loop_1.png"}
+    assert (tmp_path / "arm.csv").read_bytes() == before
+    assert main(["identify", str(tmp_path / "arm.csv"), "--out", str(out)]) == 2  # no overwrite without --force
