@@ -10,3 +10,7 @@ from jaxsoft.models import Paper2007 as Paper2007
 from jaxsoft.models import PCC as PCC
 from jaxsoft.params import Params as Params
 from jaxsoft.mc import montecarlo as montecarlo
+from jaxsoft.integrate import simulate_in_chunks as simulate_in_chunks
+from jaxsoft.control import ComputedTorque as ComputedTorque
+from jaxsoft import control as control
+from jaxsoft import paper as paper
