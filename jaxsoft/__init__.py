@@ -14,3 +14,10 @@ from jaxsoft.integrate import simulate_in_chunks as simulate_in_chunks
 from jaxsoft.control import ComputedTorque as ComputedTorque
 from jaxsoft import control as control
 from jaxsoft import paper as paper
+from jaxsoft.identify import FitResult as FitResult
+from jaxsoft.identify import fit as fit
+from jaxsoft.io import Log as Log
+from jaxsoft.io import LogError as LogError
+from jaxsoft.io import load_log as load_log
+from jaxsoft.io import load_logs as load_logs
+from jaxsoft.io import write_log as write_log
