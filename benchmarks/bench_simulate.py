@@ -46,11 +46,12 @@ q0, qd0 = jnp.array([1.1, 0.5]), jnp.zeros(2)
 n_steps = int(sys.argv[1])
 def loss(kb):
     return jnp.sum(simulate(model, params.replace(kb=kb), q0, qd0, dt=1e-4, t1=n_steps * 1e-4, save_every=100).q ** 2)
+start = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 grad = jax.jit(jax.grad(loss)).lower(params.kb).compile()
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 grad(params.kb).block_until_ready()
 after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(after, after - before, grad.memory_analysis().temp_size_in_bytes)
+print(start, before, after, grad.memory_analysis().temp_size_in_bytes)
 """
 
 
@@ -198,9 +199,10 @@ def main():
     out = subprocess.run(
         [sys.executable, "-c", MEMORY_SCRIPT, str(mem_steps)], capture_output=True, text=True, check=True
     ).stdout.split()
-    peak_kib, growth_kib, temp_bytes = (int(x) for x in out)
-    row("grad_peak_rss_mib", peak_kib / 1024, "MiB", f"{mem_steps} steps, whole process")
-    row("grad_rss_growth_mib", growth_kib / 1024, "MiB", "during the gradient run")
+    import_kib, compiled_kib, run_kib, temp_bytes = (int(x) for x in out)
+    row("grad_peak_rss_mib", run_kib / 1024, "MiB", f"{mem_steps} steps, 1-section arm, whole process")
+    row("grad_compile_rss_growth_mib", (compiled_kib - import_kib) / 1024, "MiB", "peak RSS growth while compiling")
+    row("grad_run_rss_growth_mib", (run_kib - compiled_kib) / 1024, "MiB", "peak RSS growth while running")
     row("grad_xla_temp_mib", temp_bytes / 2**20, "MiB", "XLA temporaries of the compiled gradient")
 
     print(f"jaxsoft simulate benchmark: 3-section PCC, {t1:g} s at dt = {dt * 1e3:g} ms, jax {jax.__version__}, "

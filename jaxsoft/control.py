@@ -140,7 +140,7 @@ def _apply_gain(gain, e):
 
 
 @jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)  # hashed by identity, so jax.jit(controller) works
 class ComputedTorque:
     """Computed-torque tracking, the paper's eq. (36): `tau = M(q)(qdd_d + Kv e' + Kp e) + N(q, qd)`,
     `e = q_d - q`, with `M`, `N` from `model.dynamics_terms` (N includes damping).
