@@ -9,7 +9,7 @@ Each sample count runs in its own subprocess, which reports
   number of samples (statistics are streamed).
 
     python benchmarks/bench_montecarlo.py            # 10 s horizon, 1e3, 1e4, 1e5 samples
-    python benchmarks/bench_montecarlo.py --quick    # 0.05 s horizon, 1e3 and 1e4 samples
+    python benchmarks/bench_montecarlo.py --quick    # 0.02 s horizon, same sample counts
     python benchmarks/bench_montecarlo.py --samples 1000000 --horizon 1   # e.g. on a GPU
 
 Writes benchmarks/results/montecarlo.json.
@@ -73,18 +73,18 @@ def child(n_samples, horizon, dt):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="0.05 s horizon, 1e3 and 1e4 samples")
+    parser.add_argument("--quick", action="store_true", help="0.02 s horizon (20 steps)")
     parser.add_argument("--samples", type=int, nargs="+", help="sample counts (default 1e3 1e4 1e5)")
     parser.add_argument("--horizon", type=float, help="rollout duration, s (default 10)")
     parser.add_argument("--dt", type=float, default=1e-3)
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "montecarlo.json"))
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    horizon = args.horizon or (0.05 if args.quick else 10.0)
+    horizon = args.horizon or (0.02 if args.quick else 10.0)
     if args.child:
         print(json.dumps(child(args.child, horizon, args.dt)))
         return
-    samples = args.samples or ([1000, 10000] if args.quick else [1000, 10000, 100000])
+    samples = args.samples or [1000, 10000, 100000]
     rows = []
     for n in samples:
         command = [

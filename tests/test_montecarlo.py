@@ -15,6 +15,7 @@ import pytest
 import jaxsoft as js
 from jaxsoft import mc
 from jaxsoft.control import ComputedTorque
+from jaxsoft.mc import storage
 from jaxsoft.mc.sampling import draw_sample, normalize_inputs, normalize_param_dists
 from jaxsoft.mc.stats import Moments, Tree, bin_counts, histogram_edges, quantiles_from_histogram
 
@@ -132,6 +133,22 @@ def test_resume_after_interruption_gives_the_uninterrupted_result(reference, tmp
     assert [p.chunks_done for p in seen[2:]] == [3, 4, 5]
     assert_same_statistics(resumed, result.arrays())
     assert len(list((tmp_path / "trajectories").iterdir())) == 5
+
+
+def test_fresh_run_removes_only_stale_files_of_a_previous_run(tmp_path):
+    (tmp_path / "trajectories").mkdir()
+    for name in ("state_p0of1.npz", "state_p0of2.npz", "state_p1of2.npz", "notes.txt"):
+        (tmp_path / name).write_text("x")
+    for chunk in range(4):
+        (tmp_path / "trajectories" / f"chunk_{chunk:06d}.npz").write_text("x")
+    storage.remove_stale(tmp_path, n_chunks=2, n_processes=1, keep_trajectories=True)
+    assert sorted(p.name for p in tmp_path.glob("*.*")) == ["notes.txt", "state_p0of1.npz"]
+    assert sorted(p.name for p in (tmp_path / "trajectories").iterdir()) == [
+        "chunk_000000.npz",
+        "chunk_000001.npz",
+    ]
+    storage.remove_stale(tmp_path, n_chunks=2, n_processes=1, keep_trajectories=False)
+    assert not list((tmp_path / "trajectories").iterdir())
 
 
 def _free_port():

@@ -313,14 +313,21 @@ def montecarlo(
     }  # fmt: skip
     state_file = storage.state_path(out, process, n_processes) if out is not None else None
     saved = None
-    if state_file is not None and state_file.exists():
-        if resume:
-            saved = storage.load_state(state_file, fingerprint)
-        elif not overwrite:
-            raise FileExistsError(
-                f"{out} holds a Monte-Carlo run: resume it, or choose another folder, or overwrite"
+    previous = sorted(Path(out).glob("state_p*of*.npz")) if out is not None else []
+    if previous and not (resume or overwrite):
+        raise FileExistsError(
+            f"{out} holds a Monte-Carlo run: resume it, or choose another folder, or overwrite"
+        )
+    if resume and previous:
+        if not any(p.name.endswith(f"of{n_processes}.npz") for p in previous):
+            raise ValueError(
+                f"{out}: cannot resume, the run used another number of processes ({previous[0].name})"
             )
+        if state_file.exists():
+            saved = storage.load_state(state_file, fingerprint)
 
+    if out is not None and saved is None and process == 0:
+        storage.remove_stale(out, n_chunks, n_processes, keep_trajectories=store_trajectories)
     start = time.perf_counter()  # the pilot's calls are part of the chunks' work
     cached = {}
     if saved is None:

@@ -62,3 +62,16 @@ def load_trajectories(out):
     merged["t"] = parts[0]["t"]
     order = np.argsort(merged["index"], kind="stable")
     return {k: (v if k == "t" else v[order]) for k, v in merged.items()}
+
+
+def remove_stale(out, n_chunks, n_processes, keep_trajectories):
+    """Before a fresh run in `out`: delete a previous run's files that the new one would
+    not overwrite (states for other process counts, trajectory chunks beyond `n_chunks`,
+    or all trajectory chunks unless `keep_trajectories`)."""
+    out = Path(out)
+    for path in out.glob("state_p*of*.npz"):
+        if not path.name.endswith(f"of{n_processes}.npz"):
+            path.unlink()
+    for path in (out / "trajectories").glob("chunk_*.npz"):
+        if not keep_trajectories or int(path.stem.split("_")[1]) >= n_chunks:
+            path.unlink()
