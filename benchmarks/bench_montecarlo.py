@@ -85,6 +85,7 @@ def main():
         print(json.dumps(child(args.child, horizon, args.dt)))
         return
     samples = args.samples or [1000, 10000, 100000]
+    load_before = os.getloadavg()[0]  # other work on the machine slows every figure
     rows = []
     for n in samples:
         command = [
@@ -122,6 +123,7 @@ def main():
         "jax": jax.__version__,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}",
         "device": rows[0]["device"],
+        "load_average_1min": [load_before, os.getloadavg()[0]],
         "rows": rows,
         "best_rollout_steps_per_s": best,
         "target_rollout_steps_per_s": TARGET,
