@@ -28,13 +28,18 @@ from pathlib import Path
 import jax
 
 jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
+import jax.numpy as jnp
+import numpy as np
 
-from jaxsoft import PCC, Params, simulate  # noqa: E402
-from jaxsoft.control import multisine, on_joint  # noqa: E402
+from jaxsoft import PCC, Params, simulate
+from jaxsoft.control import multisine, on_joint
 
-TARGETS = {"single_steps_per_s": 1e5, "batch_rollout_steps_per_s": 1e6, "grad_over_forward": 5.0, "compile_s": 5.0}
+TARGETS = {
+    "single_steps_per_s": 1e5,
+    "batch_rollout_steps_per_s": 1e6,
+    "grad_over_forward": 5.0,
+    "compile_s": 5.0,
+}
 
 MEMORY_SCRIPT = """
 import resource, sys
@@ -95,7 +100,9 @@ def rhs(model, params, inputs):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="short runs (for a smoke check, not for the README)")
+    parser.add_argument(
+        "--quick", action="store_true", help="short runs (for a smoke check, not for the README)"
+    )
     parser.add_argument("--batch", type=int, help="vmapped batch size (default 1024, quick 64)")
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "simulate.json"))
     args = parser.parse_args()
@@ -124,7 +131,10 @@ def main():
 
     # Gradient of a trajectory loss.
     def loss(kb):
-        return jnp.sum(simulate(model, params.replace(kb=kb), q0, qd0, inputs, dt=dt, t1=t1, save_every=save_every).q ** 2)
+        return jnp.sum(
+            simulate(model, params.replace(kb=kb), q0, qd0, inputs, dt=dt, t1=t1, save_every=save_every).q
+            ** 2
+        )
 
     compile_grad, run_grad = timed(jax.grad(loss), params.kb, repeats=repeats)
     row("grad_over_forward", run_grad / run_fwd, "x", "jax.grad(loss) / forward")
@@ -162,7 +172,7 @@ def main():
     from scipy.integrate import solve_ivp
 
     f_jit = jax.jit(f)
-    f_np = lambda t, y: np.asarray(f_jit(t, jnp.asarray(y)))  # noqa: E731
+    f_np = lambda t, y: np.asarray(f_jit(t, jnp.asarray(y)))
     f_np(0.0, np.asarray(y0))
     start = time.perf_counter()
     sol = solve_ivp(f_np, (0.0, t1), np.asarray(y0), method="RK45", rtol=1e-8, atol=1e-10)
@@ -180,18 +190,29 @@ def main():
         k4 = f_np(t + dt, y + dt * k3)
         y = y + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     python_rate = fixed_steps / (time.perf_counter() - start)
-    row("python_loop_rk4_steps_per_s", python_rate, "steps/s", f"jitted RHS, numpy loop; ours / it = {single / python_rate:.1f}")
+    row(
+        "python_loop_rk4_steps_per_s",
+        python_rate,
+        "steps/s",
+        f"jitted RHS, numpy loop; ours / it = {single / python_rate:.1f}",
+    )
 
     # Batch, float32.
     model32, params32, q032, qd032, inputs32 = setup(jnp.float32)
     q0_batch = jnp.tile(q032, (batch, 1)) * (1 + 0.01 * jax.random.normal(jax.random.PRNGKey(0), (batch, 6)))
 
     def batched(qs):
-        return jax.vmap(lambda q: simulate(model32, params32, q, qd032, inputs32, dt=dt, t1=t1, save_every=save_every).q[-1])(qs)
+        return jax.vmap(
+            lambda q: simulate(model32, params32, q, qd032, inputs32, dt=dt, t1=t1, save_every=save_every).q[
+                -1
+            ]
+        )(qs)
 
     compile_batch, run_batch = timed(batched, q0_batch.astype(jnp.float32), repeats=max(1, repeats - 2))
     assert batched(q0_batch.astype(jnp.float32)).dtype == jnp.float32
-    row("batch_rollout_steps_per_s", batch * n_steps / run_batch, "rollout-steps/s", f"float32, batch {batch}")
+    row(
+        "batch_rollout_steps_per_s", batch * n_steps / run_batch, "rollout-steps/s", f"float32, batch {batch}"
+    )
     row("batch_compile_s", compile_batch, "s")
 
     # Peak RSS of reverse mode through many steps (1-section arm, save_every 100).
@@ -201,7 +222,12 @@ def main():
     ).stdout.split()
     import_kib, compiled_kib, run_kib, temp_bytes = (int(x) for x in out)
     row("grad_peak_rss_mib", run_kib / 1024, "MiB", f"{mem_steps} steps, 1-section arm, whole process")
-    row("grad_compile_rss_growth_mib", (compiled_kib - import_kib) / 1024, "MiB", "peak RSS growth while compiling")
+    row(
+        "grad_compile_rss_growth_mib",
+        (compiled_kib - import_kib) / 1024,
+        "MiB",
+        "peak RSS growth while compiling",
+    )
     row("grad_run_rss_growth_mib", (run_kib - compiled_kib) / 1024, "MiB", "peak RSS growth while running")
     row("grad_xla_temp_mib", temp_bytes / 2**20, "MiB", "XLA temporaries of the compiled gradient")
 
@@ -214,11 +240,22 @@ def main():
     record = {
         "benchmark": "simulate",
         "command": " ".join([Path(sys.executable).name] + sys.argv),
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
-                    "device": str(jax.devices()[0])},  # fmt: skip
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpus": os.cpu_count(),
+            "device": str(jax.devices()[0]),
+        },
         "jax_version": jax.__version__,
-        "setup": {"model": "PCC(3)", "params": "Params.soft_arm(3)", "dt": dt, "t1": t1, "batch": batch, "quick": args.quick},
+        "setup": {
+            "model": "PCC(3)",
+            "params": "Params.soft_arm(3)",
+            "dt": dt,
+            "t1": t1,
+            "batch": batch,
+            "quick": args.quick,
+        },
         "targets": TARGETS,
         "results": results,
         "notes": {name: note for name, _, _, note in rows if note},

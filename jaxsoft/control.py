@@ -11,7 +11,7 @@ N m^2 for curvatures).
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -154,9 +154,9 @@ class ComputedTorque:
     A pytree (the gains and params are leaves), callable as `tau(t, q, qd)`.
     """
 
-    model: object = dataclasses.field(metadata=dict(static=True))
+    model: object = dataclasses.field(metadata={"static": True})
     params: object
-    desired: Callable = dataclasses.field(metadata=dict(static=True))
+    desired: Callable = dataclasses.field(metadata={"static": True})
     Kp: jax.Array
     Kv: jax.Array
 
@@ -170,7 +170,9 @@ class ComputedTorque:
             # JAX's tree operations rebuild the class with placeholder leaves: check arrays only.
             shape = getattr(gain, "shape", None)
             if shape is not None and shape not in ((), (n,), (n, n)):
-                raise ValueError(f"ComputedTorque: {name} must be a scalar, ({n},) or ({n}, {n}), got shape {shape}")
+                raise ValueError(
+                    f"ComputedTorque: {name} must be a scalar, ({n},) or ({n}, {n}), got shape {shape}"
+                )
 
     def __call__(self, t, q, qd):
         q_d, qd_d, qdd_d = reference_derivatives(self.desired, t)

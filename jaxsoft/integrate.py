@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -63,11 +64,13 @@ class InputTable:
 
     t: jax.Array
     tau: jax.Array
-    interpolation: str = dataclasses.field(default="linear", metadata=dict(static=True))
+    interpolation: str = dataclasses.field(default="linear", metadata={"static": True})
 
     def __post_init__(self):
         if self.interpolation not in ("linear", "zoh"):
-            raise ValueError(f"InputTable.interpolation must be 'linear' or 'zoh', got {self.interpolation!r}")
+            raise ValueError(
+                f"InputTable.interpolation must be 'linear' or 'zoh', got {self.interpolation!r}"
+            )
 
     def __call__(self, t, q=None, qd=None):
         if self.interpolation == "linear":
@@ -136,7 +139,9 @@ def _step_count(dt, t1, save_every):
     if abs(n_steps * dt - t1) > 1e-9 * max(1.0, abs(t1)):
         raise ValueError(f"t1 = {t1} is not a whole number of steps dt = {dt}")
     if n_steps % save_every:
-        raise ValueError(f"the {n_steps} steps are not a whole number of save intervals save_every = {save_every}")
+        raise ValueError(
+            f"the {n_steps} steps are not a whole number of save intervals save_every = {save_every}"
+        )
     return n_steps, n_steps // int(save_every)
 
 
@@ -163,7 +168,7 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
     solver_step = SOLVERS[solver]
-    n_steps, n_saves = _step_count(dt, t1, save_every)
+    _, n_saves = _step_count(dt, t1, save_every)
     q0 = jnp.asarray(q0)
     dtype = q0.dtype if jnp.issubdtype(q0.dtype, jnp.floating) else jnp.result_type(float)
     q0 = q0.astype(dtype)
@@ -208,7 +213,19 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
 
 
 def simulate_in_chunks(
-    model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0, solver="rk4", n_chunks=20, progress=None
+    model,
+    params,
+    q0,
+    qd0,
+    inputs=None,
+    *,
+    dt,
+    t1,
+    save_every=1,
+    t0=0.0,
+    solver="rk4",
+    n_chunks=20,
+    progress=None,
 ):
     """`simulate`, run as up to `n_chunks` equal pieces of one compiled chunk, outside jit.
 
@@ -225,7 +242,16 @@ def simulate_in_chunks(
     tau_fn = as_input_function(inputs, 2 * model.n_sections, dt, dtype, t0)
     run = jax.jit(
         lambda q, qd, start: simulate(
-            model, params, q, qd, tau_fn, dt=dt, t1=chunk_steps * dt, save_every=save_every, t0=start, solver=solver
+            model,
+            params,
+            q,
+            qd,
+            tau_fn,
+            dt=dt,
+            t1=chunk_steps * dt,
+            save_every=save_every,
+            t0=start,
+            solver=solver,
         )
     )
     pieces, q, qd = [], q0.astype(dtype), jnp.asarray(qd0, dtype)
@@ -249,7 +275,9 @@ def simulate_in_chunks(
     if missing:
         fields["t"] = t0 + jnp.arange(n_saves + 1, dtype=dtype) * (dt * save_every)
         for name in ("q", "qd", "tau"):
-            fields[name] = jnp.concatenate([fields[name], jnp.full((missing, fields[name].shape[1]), jnp.nan, dtype)])
+            fields[name] = jnp.concatenate(
+                [fields[name], jnp.full((missing, fields[name].shape[1]), jnp.nan, dtype)]
+            )
     return Trajectory(status=status, **fields)
 
 

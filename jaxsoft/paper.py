@@ -43,7 +43,14 @@ def run1(total_mass=1.0, gravity=0.0, *, dt=1e-3, t1=RUN1_DURATION, save_every=1
     """
     q0, qd0 = initial_state()
     return simulate(
-        Paper2007(3), paper_params(total_mass, gravity), q0, qd0, run1_input(), dt=dt, t1=t1, save_every=save_every
+        Paper2007(3),
+        paper_params(total_mass, gravity),
+        q0,
+        qd0,
+        run1_input(),
+        dt=dt,
+        t1=t1,
+        save_every=save_every,
     )
 
 

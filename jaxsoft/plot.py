@@ -99,16 +99,29 @@ def write_simulation_plots(out, model, trajectory, errors=None, force=False):
             t, tau[:, :n], [f"$\\tau_{i}$" for i in range(1, n + 1)], "force [N]", "Inputs on the lengths"
         ),
         "inputs_curvatures": time_series(
-            t, tau[:, n:], [f"$\\tau_{i}$" for i in range(n + 1, 2 * n + 1)], "[N m$^2$]", "Inputs on the curvatures"
+            t,
+            tau[:, n:],
+            [f"$\\tau_{i}$" for i in range(n + 1, 2 * n + 1)],
+            "[N m$^2$]",
+            "Inputs on the curvatures",
         ),
     }
     if errors is not None:
         errors = np.asarray(errors)
         figures["errors_lengths"] = time_series(
-            t, errors[:, :n], [f"$e_{i}$" for i in range(1, n + 1)], "error [mm]", "Tracking error, lengths", 1e3
+            t,
+            errors[:, :n],
+            [f"$e_{i}$" for i in range(1, n + 1)],
+            "error [mm]",
+            "Tracking error, lengths",
+            1e3,
         )
         figures["errors_curvatures"] = time_series(
-            t, errors[:, n:], [f"$e_{i}$" for i in range(n + 1, 2 * n + 1)], "error [1/m]", "Tracking error, curvatures"
+            t,
+            errors[:, n:],
+            [f"$e_{i}$" for i in range(n + 1, 2 * n + 1)],
+            "error [1/m]",
+            "Tracking error, curvatures",
         )
     figures["shapes"] = backbone_shapes(model, t, q)
     return [save_figure(fig, Path(out) / f"{name}.png", force) for name, fig in figures.items()]

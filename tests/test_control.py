@@ -24,10 +24,14 @@ T = jnp.linspace(0.0, 4.0, 41)
 
 
 def test_signal_values():
-    np.testing.assert_allclose(jax.vmap(sinusoid(2.0, 0.5, phase=0.3, offset=1.0))(T), 1 + 2 * np.sin(4 * np.pi * T + 0.3))
+    np.testing.assert_allclose(
+        jax.vmap(sinusoid(2.0, 0.5, phase=0.3, offset=1.0))(T), 1 + 2 * np.sin(4 * np.pi * T + 0.3)
+    )
     np.testing.assert_allclose(jax.vmap(step(3.0, 1.0, offset=-1.0))(T), np.where(T >= 1.0, 2.0, -1.0))
     expected = 0.5 * np.sin(2 * np.pi * 1.0 * T) + 0.2 * np.sin(2 * np.pi * 3.0 * T + 1.0)
-    np.testing.assert_allclose(jax.vmap(multisine([0.5, 0.2], [1.0, 3.0], [0.0, 1.0]))(T), expected, atol=1e-12)
+    np.testing.assert_allclose(
+        jax.vmap(multisine([0.5, 0.2], [1.0, 3.0], [0.0, 1.0]))(T), expected, atol=1e-12
+    )
 
 
 def test_chirp_matches_scipy_and_is_zero_outside_the_sweep():
@@ -40,7 +44,11 @@ def test_chirp_matches_scipy_and_is_zero_outside_the_sweep():
 
 
 def test_composition_places_and_adds_signals():
-    tau = add(on_joint(sinusoid(1.0, 2.0), 3, 4), on_joint(step(2.0), 0, 4), stack([None, step(5.0), None, step(1.0)]))
+    tau = add(
+        on_joint(sinusoid(1.0, 2.0), 3, 4),
+        on_joint(step(2.0), 0, 4),
+        stack([None, step(5.0), None, step(1.0)]),
+    )
     np.testing.assert_allclose(tau(0.5, None, None), [2.0, 5.0, 0.0, 1.0 + np.sin(np.pi / 2)], atol=1e-12)
     assert jax.jit(tau)(0.5).shape == (4,)
     with pytest.raises(ValueError, match="joint must be in 0..3"):
@@ -79,17 +87,23 @@ def test_computed_torque_linearises_the_plant_exactly(gains):
     params = Params.soft_arm(2)
     rng = np.random.default_rng(0)
     K = rng.normal(size=(4, 4))
-    Kp = {"scalar": 100.0, "diagonal": jnp.array([100.0, 50.0, 80.0, 120.0]), "matrix": 100 * jnp.eye(4) + K @ K.T}[gains]
+    Kp = {
+        "scalar": 100.0,
+        "diagonal": jnp.array([100.0, 50.0, 80.0, 120.0]),
+        "matrix": 100 * jnp.eye(4) + K @ K.T,
+    }[gains]
     Kv = {"scalar": 1.0, "diagonal": jnp.array([1.0, 2.0, 3.0, 4.0]), "matrix": jnp.eye(4) + 0.1 * K}[gains]
     controller = ComputedTorque(model, params, desired, Kp, Kv)
-    apply = lambda g, e: g @ e if jnp.ndim(g) == 2 else g * e  # noqa: E731
+    apply = lambda g, e: g @ e if jnp.ndim(g) == 2 else g * e
     for _ in range(3):
         t = float(rng.uniform(0, 2))
         q = jnp.asarray(np.concatenate([rng.uniform(0.4, 0.6, 2), rng.normal(size=2)]))
         qd = jnp.asarray(rng.normal(size=4))
         qdd = model.acceleration(params, q, qd, jax.jit(controller)(t, q, qd))
         q_d, qd_d, qdd_d = desired_with_rates(t)
-        np.testing.assert_allclose(qdd, qdd_d + apply(Kv, qd_d - qd) + apply(Kp, q_d - q), rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(
+            qdd, qdd_d + apply(Kv, qd_d - qd) + apply(Kp, q_d - q), rtol=1e-9, atol=1e-9
+        )
     triple = ComputedTorque(model, params, desired_with_rates, Kp, Kv)
     np.testing.assert_allclose(triple(0.3, q, qd), controller(0.3, q, qd), rtol=1e-12, atol=1e-12)
 
@@ -102,7 +116,9 @@ def test_computed_torque_is_a_pytree_over_params_and_gains():
     doubled = jax.tree_util.tree_map(lambda x: 2 * x, controller)
     assert float(doubled.Kp) == 200.0
     q, qd = jnp.array([1.0, 0.1]), jnp.zeros(2)
-    taus = jax.vmap(lambda kp: ComputedTorque(model, params, controller.desired, kp, 1.0)(0.0, q, qd))(jnp.array([1.0, 2.0]))
+    taus = jax.vmap(lambda kp: ComputedTorque(model, params, controller.desired, kp, 1.0)(0.0, q, qd))(
+        jnp.array([1.0, 2.0])
+    )
     assert taus.shape == (2, 2)
     with pytest.raises(ValueError, match=r"Kp must be a scalar, \(2,\) or \(2, 2\)"):
         ComputedTorque(model, params, controller.desired, jnp.ones(3), 1.0)

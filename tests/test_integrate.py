@@ -46,7 +46,10 @@ def test_unstable_step_reports_nonfinite_with_step_and_time():
     # Sample j is the state after j steps: step k (0-based) produced sample k + 1.
     assert np.all(np.isfinite(np.asarray(traj.q[: k + 1])))
     assert np.all(np.isnan(np.asarray(traj.q[k + 1 :])))
-    assert np.isfinite(np.asarray(traj.q[k])).all() and np.abs(np.asarray(traj.q[k])).max() > 10 * np.abs(np.asarray(q0)).max()
+    assert (
+        np.isfinite(np.asarray(traj.q[k])).all()
+        and np.abs(np.asarray(traj.q[k])).max() > 10 * np.abs(np.asarray(q0)).max()
+    )
     assert "smaller dt" in traj.message() and f"step {k}" in traj.message()
 
 
@@ -189,7 +192,9 @@ def test_convergence_order(solver, order):
     t1 = 0.24
 
     def end(dt):
-        traj = simulate(model, params, q0, qd0, inputs, dt=dt, t1=t1, save_every=int(round(t1 / dt)), solver=solver)
+        traj = simulate(
+            model, params, q0, qd0, inputs, dt=dt, t1=t1, save_every=int(round(t1 / dt)), solver=solver
+        )
         return np.asarray(traj.q[-1])
 
     ref = end(2.5e-4 if solver == "rk4" else 1e-5)
@@ -221,7 +226,9 @@ def test_chunked_run_equals_single_run():
     model, params, q0, qd0, inputs = arm(1)
     whole = simulate(model, params, q0, qd0, inputs, dt=1e-3, t1=0.6, save_every=10)
     seen = []
-    chunks = simulate_in_chunks(model, params, q0, qd0, inputs, dt=1e-3, t1=0.6, save_every=10, progress=seen.append)
+    chunks = simulate_in_chunks(
+        model, params, q0, qd0, inputs, dt=1e-3, t1=0.6, save_every=10, progress=seen.append
+    )
     assert seen == pytest.approx([(i + 1) / 20 for i in range(20)])
     np.testing.assert_allclose(np.asarray(chunks.q), np.asarray(whole.q), atol=1e-12)
     np.testing.assert_allclose(np.asarray(chunks.t), np.asarray(whole.t), atol=1e-12)

@@ -77,7 +77,9 @@ def test_writes_log_sidecar_and_plots_that_identify_reads(tmp_path, capsys):
         assert (out / f"{name}.png").stat().st_size > 1000
     log = io.load_log(out / "trajectory.csv")
     tau = lambda t, q, qd: jnp.stack([jnp.where(t >= 0.05, 3.0, 0.0), 0.02 * jnp.sin(2 * jnp.pi * t / 0.5)])
-    ref = simulate(PCC(1), params_1(), jnp.array([0.5, 0.3]), jnp.zeros(2), tau, dt=1e-3, t1=0.2, save_every=10)
+    ref = simulate(
+        PCC(1), params_1(), jnp.array([0.5, 0.3]), jnp.zeros(2), tau, dt=1e-3, t1=0.2, save_every=10
+    )
     np.testing.assert_allclose(np.asarray(log.q), np.asarray(ref.q), atol=1e-12)
     np.testing.assert_allclose(np.asarray(log.tau), np.asarray(ref.tau), atol=1e-12)
 
@@ -117,10 +119,21 @@ def test_params_file_from_identify_and_overrides(tmp_path):
     """params_file (JSON, as `jaxsoft identify` writes) supplies the fields, extra keys are
     ignored, and [params] entries override it."""
     (tmp_path / "params.json").write_text(
-        json.dumps({"mass": [2.0], "kb": [0.3], "ke": [400.0], "rest_length": [0.4], "damping": [0.5, 0.02],
-                    "gravity": 9.81, "stderr": {"kb": [0.01]}})  # fmt: skip
+        json.dumps(
+            {
+                "mass": [2.0],
+                "kb": [0.3],
+                "ke": [400.0],
+                "rest_length": [0.4],
+                "damping": [0.5, 0.02],
+                "gravity": 9.81,
+                "stderr": {"kb": [0.01]},
+            }
+        )
     )
-    text = 'params_file = "params.json"\n' + BASE.replace("mass = 1.0\nkb = 0.2\nke = 500.0\nrest_length = 0.5\ndamping = [1.0, 0.01]\n", "")
+    text = 'params_file = "params.json"\n' + BASE.replace(
+        "mass = 1.0\nkb = 0.2\nke = 500.0\nrest_length = 0.5\ndamping = [1.0, 0.01]\n", ""
+    )
     spec = load_config(write(tmp_path, text.replace("gravity = 9.81", "gravity = 0.0") + RUN))
     p = spec["params"]
     assert float(p.mass[0]) == 2.0 and float(p.ke[0]) == 400.0 and float(p.gravity) == 0.0
@@ -130,7 +143,9 @@ def test_params_file_from_identify_and_overrides(tmp_path):
 def test_failed_rollout_reports_and_suggests_smaller_dt(tmp_path, capsys):
     """Too large a step: exit 1, a message with the time and 'smaller dt', status in the sidecar."""
     stiff = BASE.replace("ke = 500.0", "ke = 5e5")
-    config = write(tmp_path, stiff + RUN.replace("dt = 1e-3", "dt = 0.05").replace("save_every = 10", "save_every = 1"))
+    config = write(
+        tmp_path, stiff + RUN.replace("dt = 1e-3", "dt = 0.05").replace("save_every = 10", "save_every = 1")
+    )
     out = tmp_path / "out"
     assert cli.main(["simulate", str(config), "--out", str(out), "--quiet"]) == 1
     err = capsys.readouterr().err
@@ -148,8 +163,10 @@ def test_table_inputs_and_computed_torque(tmp_path):
     spec = load_config(write(tmp_path, table))
     np.testing.assert_allclose(spec["inputs"](0.1), [0.2, -0.1])
 
-    ct = BASE + '[inputs]\nkind = "computed_torque"\nkp = 400.0\nkv = 40.0\ntarget = [0.52, 0.5]\n' + RUN.replace(
-        "t1 = 0.2", "t1 = 0.5"
+    ct = (
+        BASE
+        + '[inputs]\nkind = "computed_torque"\nkp = 400.0\nkv = 40.0\ntarget = [0.52, 0.5]\n'
+        + RUN.replace("t1 = 0.2", "t1 = 0.5")
     )
     out = tmp_path / "ct"
     assert cli.main(["simulate", str(write(tmp_path, ct, "ct.toml")), "--out", str(out), "--quiet"]) == 0

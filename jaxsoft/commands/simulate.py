@@ -108,14 +108,15 @@ def _params(table, file_values, n_sections):
 
     table = dict(table)
     preset = table.pop("preset", None)
-    total_mass = table.pop("total_mass", None)
-    _check_keys(table, _FIELDS, "[params]")
-    if total_mass is not None and preset != "paper2007":
+    if "total_mass" in table and preset != "paper2007":
         raise ValueError("[params]: total_mass needs preset = 'paper2007' (otherwise give mass per section)")
+    total_mass = _positive(table, "total_mass", "[params]", default=1.0)
+    table.pop("total_mass", None)
+    _check_keys(table, _FIELDS, "[params]")
     if preset == "soft_arm":
         base = Params.soft_arm(n_sections)
     elif preset == "paper2007":
-        base = Params.paper2007(n_sections, total_mass=_positive({"m": total_mass}, "m", "[params] total_mass", 1.0))
+        base = Params.paper2007(n_sections, total_mass=total_mass)
     elif preset is None:
         base = None
     else:
@@ -192,7 +193,9 @@ def _desired(table, n_sections):
         return lambda t: jnp.asarray(target, jnp.result_type(t, float)) + 0 * t
     spec = table.get("desired")
     if spec is None:
-        raise ValueError("[inputs]: computed_torque needs target = [...] or desired = {offset, amplitude, period}")
+        raise ValueError(
+            "[inputs]: computed_torque needs target = [...] or desired = {offset, amplitude, period}"
+        )
     _check_keys(spec, {"amplitude", "phase"}, "[inputs] desired", {"offset", "period"})
     offset = _vector(spec["offset"], n, "[inputs] desired.offset")
     amplitude = _vector(spec.get("amplitude", 0.0), n, "[inputs] desired.amplitude")
@@ -223,7 +226,10 @@ def _inputs(table, base, model, params):
     if kind == "computed_torque":
         _check_keys(table, {"kind", "kp", "kv", "target", "desired"}, "[inputs]")
         desired = _desired(table, n)
-        gains = {k: _vector(table.get(k.lower(), d), 2 * n, f"[inputs] {k.lower()}") for k, d in (("Kp", 100.0), ("Kv", 1.0))}
+        gains = {
+            k: _vector(table.get(k.lower(), d), 2 * n, f"[inputs] {k.lower()}")
+            for k, d in (("Kp", 100.0), ("Kv", 1.0))
+        }
         return ComputedTorque(model, params, desired, **gains), desired
     raise ValueError(f"[inputs]: kind must be 'none', 'signals', 'table' or 'computed_torque', got {kind!r}")
 
@@ -272,7 +278,11 @@ def load_config(path):
 
     initial = config.get("initial", {})
     _check_keys(initial, {"q0", "qd0"}, "[initial]")
-    q0 = _vector(initial.get("q0", list(np.asarray(params.rest_length)) + [0.0] * n_sections), 2 * n_sections, "[initial] q0")
+    q0 = _vector(
+        initial.get("q0", list(np.asarray(params.rest_length)) + [0.0] * n_sections),
+        2 * n_sections,
+        "[initial] q0",
+    )
     if np.any(q0[:n_sections] <= 0):
         raise ValueError(f"[initial] q0: section lengths must be positive, got {q0[:n_sections].tolist()}")
     qd0 = _vector(initial.get("qd0", 0.0), 2 * n_sections, "[initial] qd0")
@@ -299,6 +309,7 @@ def run(args) -> int:
     from jaxsoft import io, plot
     from jaxsoft.control import tracking_error
     from jaxsoft.integrate import NONFINITE, fastest_mode, simulate_in_chunks
+    from jaxsoft.params import _FIELDS
 
     config_path = Path(args.config)
     out = Path(args.out) if args.out else config_path.parent / f"{config_path.stem}_simulate"
@@ -311,7 +322,9 @@ def run(args) -> int:
         raise FileExistsError(f"{', '.join(existing)} exist (use --force to overwrite)")
 
     progress = None if args.quiet else _progress(sys.stderr, runargs["t1"])
-    traj = simulate_in_chunks(model, params, spec["q0"], spec["qd0"], spec["inputs"], **runargs, progress=progress)
+    traj = simulate_in_chunks(
+        model, params, spec["q0"], spec["qd0"], spec["inputs"], **runargs, progress=progress
+    )
     status = {
         "code": int(traj.status.code), "step": int(traj.status.step),
         "time_s": None if traj.ok else float(traj.status.time), "message": traj.message(),
@@ -319,7 +332,7 @@ def run(args) -> int:
     metadata = {
         "model": spec["model_kind"], "n_sections": model.n_sections,
         "section_mass_kg": np.asarray(params.mass).tolist(), "gravity_m_s2": float(params.gravity),
-        "params": {name: np.asarray(getattr(params, name)).tolist() for name in ("mass", "kb", "ke", "rest_length", "damping", "gravity")},
+        "params": {name: np.asarray(getattr(params, name)).tolist() for name in _FIELDS},
         "dt": runargs["dt"], "t1": runargs["t1"], "save_every": runargs["save_every"], "solver": runargs["solver"],
         "dtype": spec["dtype"], "config": str(config_path), "status": status,
     }  # fmt: skip
