@@ -90,9 +90,7 @@ def paper_geometry(S):
 
 
 def pcc_energies(S, positions):
-    gravity = sum(
-        S.g * S.mass[i] * sp.integrate(positions[i][1], (S.lam, 0, 1)) for i in range(S.n)
-    )
+    gravity = sum(S.g * S.mass[i] * sp.integrate(positions[i][1], (S.lam, 0, 1)) for i in range(S.n))
     bending = sum(sp.Rational(1, 2) * S.kb[i] * S.kappa[i] ** 2 * S.d[i] for i in range(S.n))
     return gravity, bending
 
@@ -143,7 +141,9 @@ class Reference:
         self._entries = []
         for i in range(n):
             J = sp.Matrix(positions[i]).jacobian(q)
-            self._entries.append([density[i] * (J[0, a] * J[0, b] + J[1, a] * J[1, b]) for a, b in self._pairs])
+            self._entries.append(
+                [density[i] * (J[0, a] * J[0, b] + J[1, a] * J[1, b]) for a, b in self._pairs]
+            )
         self._integrand = [sp.lambdify(args + [S.lam], e, "mpmath", cse=True) for e in self._entries]
 
     @functools.cached_property
@@ -193,7 +193,9 @@ class Reference:
         """Backbone point `[x, z]` at label `lam` of `section` (0-based), m."""
         args, dps = self._args(q, _Unit(self.n))
         with mpmath.workdps(dps):
-            return np.array([float(v) for v in self._positions[section](*args[: 2 * self.n], mpmath.mpf(lam))])
+            return np.array(
+                [float(v) for v in self._positions[section](*args[: 2 * self.n], mpmath.mpf(lam))]
+            )
 
     def mass_matrix(self, q, params, nodes=GL_NODES):
         """`M(q)`, shape `(2N, 2N)`, by Gauss-Legendre over each section's labels."""
@@ -212,7 +214,11 @@ class Reference:
             for f in integrands:
                 for xk, wk in zip(x, w):
                     value = _flatten(f(*args, xk))
-                    total = [wk * v for v in value] if total is None else [t + wk * v for t, v in zip(total, value)]
+                    total = (
+                        [wk * v for v in value]
+                        if total is None
+                        else [t + wk * v for t, v in zip(total, value)]
+                    )
             flat = [float(v) for v in total]
         per_entry = len(flat) // len(self._pairs)
         out = np.zeros((n2, n2, per_entry))
@@ -239,14 +245,14 @@ def _flatten(value):
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _gauss_legendre_unit(nodes, dps):
     with mpmath.workdps(dps):
         x, w = mpmath.mp.gauss_quadrature(nodes, "legendre")
         return [(xk + 1) / 2 for xk in x], [wk / 2 for wk in w]
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def reference(kind, n):
     """The cached `Reference(kind, n)`."""
     return Reference(kind, n)

@@ -19,7 +19,9 @@ MODEL = jaxsoft.PCC(n_sections=3)
 # Heavy and soft, so that the fastest mode is slow (about 11 rad/s) and 10 s takes a few
 # thousand steps. Gravity off: the total energy is then the oscillation energy (>= 0,
 # zero at rest), a meaningful denominator for a relative drift.
-CONSERVATIVE = jaxsoft.Params(mass=1.0, kb=0.05, ke=5.0, rest_length=[0.35, 0.35, 0.40], damping=0.0, gravity=0.0)
+CONSERVATIVE = jaxsoft.Params(
+    mass=1.0, kb=0.05, ke=5.0, rest_length=[0.35, 0.35, 0.40], damping=0.0, gravity=0.0
+)
 Q0 = jnp.asarray([0.37, 0.35, 0.40, 0.8, 0.0, 0.0])  # base section bent and stretched, released at rest
 
 
@@ -45,7 +47,9 @@ def test_energy_drift_fourth_order_and_small():
     n_fine = int(np.ceil(T1 * omega0 / 0.045 / 100)) * 100
     fine, traj = energy_drift(CONSERVATIVE, Q0, qd0, n_fine)
     coarse, _ = energy_drift(CONSERVATIVE, Q0, qd0, n_fine // 2)
-    omega_max = float(jnp.max(jax.jit(jax.vmap(lambda q: fastest_mode(MODEL, CONSERVATIVE, q)))(traj.q[::10])))
+    omega_max = float(
+        jnp.max(jax.jit(jax.vmap(lambda q: fastest_mode(MODEL, CONSERVATIVE, q)))(traj.q[::10]))
+    )
     assert omega_max * T1 / n_fine <= 0.05, f"omega_max dt = {omega_max * T1 / n_fine:.3g}"
     assert fine <= 1e-7, f"relative energy drift {fine:.3g} at omega_max dt = {omega_max * T1 / n_fine:.3g}"
     order = np.log2(coarse / fine)

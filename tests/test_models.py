@@ -11,23 +11,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from random_arms import random_params
 
 import jaxsoft
 from jaxsoft.dynamics import acceleration_autodiff
 
 MODELS = {"pcc": jaxsoft.PCC, "paper2007": jaxsoft.Paper2007}
 KAPPA_RANGE = {"pcc": 6.0, "paper2007": 3.0}
-
-
-def random_params(rng, n):
-    return jaxsoft.Params(
-        mass=rng.uniform(0.1, 1.0, n),
-        kb=rng.uniform(1e-3, 0.1, n),
-        ke=rng.uniform(1.0, 20.0, n),
-        rest_length=rng.uniform(0.2, 0.5, n),
-        damping=rng.uniform(0.0, 0.5, 2 * n),
-        gravity=9.81,
-    )
 
 
 def random_batch(kind, n, count, seed):
@@ -108,7 +98,9 @@ def test_jit_vmap_grad(kind):
     rng = np.random.default_rng(10)
     plist = [random_params(rng, 3) for _ in range(3)]
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *plist)
-    over_params = jax.jit(jax.vmap(model.acceleration, in_axes=(0, None, None, None)))(stacked, q[0], qd[0], tau[0])
+    over_params = jax.jit(jax.vmap(model.acceleration, in_axes=(0, None, None, None)))(
+        stacked, q[0], qd[0], tau[0]
+    )
     for i, p in enumerate(plist):
         one = single(p, q[0], qd[0], tau[0])
         np.testing.assert_allclose(over_params[i], one, rtol=1e-12, atol=1e-12 * np.max(np.abs(one)))

@@ -10,10 +10,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from symbolic_reference import reference
 
 import jaxsoft
 from jaxsoft.models import paper2007_appendix as appendix
-from symbolic_reference import reference
 
 NAMES = [f"{group}{i}" for group in "GBE" for i in range(1, 7)]
 ERRATA = {"G4", "B4", "B5", "B6"}  # MODEL.md: E3 (G4) and E5 (B4-B6)

@@ -19,7 +19,7 @@ import jaxsoft
 from jaxsoft import Params
 
 REST = [0.35, 0.35, 0.40]
-VALID = dict(mass=[0.3, 0.3, 0.4], kb=[0.01, 0.02, 0.03], ke=[10.0, 11.0, 12.0], rest_length=REST)
+VALID = {"mass": [0.3, 0.3, 0.4], "kb": [0.01, 0.02, 0.03], "ke": [10.0, 11.0, 12.0], "rest_length": REST}
 POSITIVE = ("mass", "kb", "ke", "rest_length")
 
 
@@ -69,10 +69,10 @@ def test_non_finite_rejected(field, bad):
 @pytest.mark.parametrize(
     "changes, field",
     [
-        (dict(mass=[[0.3, 0.3, 0.4]] * 2), "mass"),  # (2, 3) for (3,)
-        (dict(damping=[0.1] * 5), "damping"),  # (5,) for (2N,) = (6,)
-        (dict(damping=[0.1] * 3), "damping"),  # per section instead of per joint
-        (dict(gravity=[0.0, 0.0, -9.81]), "gravity"),  # a vector for the scalar g
+        ({"mass": [[0.3, 0.3, 0.4]] * 2}, "mass"),  # (2, 3) for (3,)
+        ({"damping": [0.1] * 5}, "damping"),  # (5,) for (2N,) = (6,)
+        ({"damping": [0.1] * 3}, "damping"),  # per section instead of per joint
+        ({"gravity": [0.0, 0.0, -9.81]}, "gravity"),  # a vector for the scalar g
     ],
 )
 def test_wrong_shapes_rejected(changes, field):
@@ -134,7 +134,9 @@ def test_jit_vmap_grad_over_params():
 
     # jit: same value as eager; construction inside jit works with tracers
     np.testing.assert_allclose(energy(p), model.potential_energy(p, q), rtol=1e-14)
-    built = jax.jit(lambda kb: Params(mass=1.0, kb=kb, ke=10.0, rest_length=REST).kb)(jnp.asarray([1.0, 2.0, 3.0]))
+    built = jax.jit(lambda kb: Params(mass=1.0, kb=kb, ke=10.0, rest_length=REST).kb)(
+        jnp.asarray([1.0, 2.0, 3.0])
+    )
     np.testing.assert_array_equal(built, [1.0, 2.0, 3.0])
     # grad: a Params of gradients; the extension energy's d/d ke is 1/2 (d - d*)^2
     g = jax.grad(energy)(p)
@@ -147,7 +149,10 @@ def test_jit_vmap_grad_over_params():
     # vmap with a Params-shaped in_axes: only kb batched
     treedef = jax.tree_util.tree_structure(p)
     kbs = jnp.asarray([[0.01, 0.02, 0.03], [0.1, 0.2, 0.3]])
-    leaves = [kbs if name == "kb" else getattr(p, name) for name in ("mass", "kb", "ke", "rest_length", "damping", "gravity")]
+    leaves = [
+        kbs if name == "kb" else getattr(p, name)
+        for name in ("mass", "kb", "ke", "rest_length", "damping", "gravity")
+    ]
     kb_batched = jax.tree_util.tree_unflatten(treedef, leaves)
     spec = jax.tree_util.tree_unflatten(treedef, [None, 0, None, None, None, None])
     out = jax.vmap(energy, in_axes=(spec,))(kb_batched)

@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from random_arms import random_params
+from symbolic_reference import reference
 
 import jaxsoft
-from symbolic_reference import reference
 
 RTOL = 1e-10
 MODELS = {"pcc": jaxsoft.PCC, "paper2007": jaxsoft.Paper2007}
@@ -34,17 +35,6 @@ def assert_close(actual, expected, rtol=RTOL, what="", floor=0.0):
     scale = np.maximum(np.abs(expected), max(1e-6 * np.max(np.abs(expected), initial=0.0), floor))
     err = np.max(np.abs(actual - expected) / scale)
     assert err <= rtol, f"{what}: relative error {err:.3g} > {rtol:g}\nactual   {actual}\nexpected {expected}"
-
-
-def random_params(rng, n):
-    return jaxsoft.Params(
-        mass=rng.uniform(0.1, 1.0, n),
-        kb=rng.uniform(1e-3, 0.1, n),
-        ke=rng.uniform(1.0, 20.0, n),
-        rest_length=rng.uniform(0.2, 0.5, n),
-        damping=rng.uniform(0.0, 0.5, 2 * n),
-        gravity=9.81,
-    )
 
 
 def random_states(kind, n, count, seed):
@@ -71,7 +61,12 @@ def compiled():
         def everything(p, q, m=model):
             # The Hessian (slow to compile) only where N = 3.
             hessian = jax.hessian(m.potential_energy, argnums=1)(p, q) if m.n_sections == 3 else None
-            return jnp.stack(m.energy_terms(p, q)), jnp.stack(m.potential_forces(p, q)), m.mass_matrix(p, q), hessian
+            return (
+                jnp.stack(m.energy_terms(p, q)),
+                jnp.stack(m.potential_forces(p, q)),
+                m.mass_matrix(p, q),
+                hessian,
+            )
 
         out[kind, n] = jax.jit(everything)
     return out
@@ -107,7 +102,7 @@ def test_reference_quadrature_converged():
 @pytest.mark.parametrize("kind", list(MODELS))
 def test_mass_matrix_symmetric_positive_definite(compiled, kind):
     evaluate = compiled[kind, 3]
-    states, params = random_states(kind, 3, count=1, seed=0)
+    _, params = random_states(kind, 3, count=1, seed=0)
     k = KAPPA_RANGE[kind]
 
     @settings(max_examples=40, deadline=None)
@@ -153,7 +148,11 @@ def test_mass_matrix_gradient_at_zero_matches_sympy_limit(kind, n):
     _, params = random_states(kind, n, count=1, seed=4)
     for kappa in (0.0, 1e-9):
         q = np.concatenate([np.linspace(0.3, 0.4, n), np.full(n, kappa)])
-        assert_close(mass_grad(params, jnp.asarray(q)), ref.mass_matrix_gradient(q, params), what=f"{kind} dM/dq at kappa={kappa}")
+        assert_close(
+            mass_grad(params, jnp.asarray(q)),
+            ref.mass_matrix_gradient(q, params),
+            what=f"{kind} dM/dq at kappa={kappa}",
+        )
 
 
 @pytest.mark.parametrize("kind", list(MODELS))

@@ -118,7 +118,7 @@ def G3(params, q):
 def G4(params, q):
     """G_4, eq. (42) as printed: its second term lacks the factor 1/d and has
     `sin(2 d1 k1)` for `cos(2 d1 k1)` (erratum E3)."""
-    d1, d2, d3, k1, k2, k3, m, g = _unpack(params, q)
+    d1, d2, d3, k1, _, _, m, g = _unpack(params, q)
     d = d1 + d2 + d3
     return -(2 * m * g / (d * k1**3)) * (jnp.sin(d1 * k1) - 0.5 * jnp.sin(2 * d1 * k1)) + (
         m * g * d1 / k1**2
@@ -127,10 +127,13 @@ def G4(params, q):
 
 def G5(params, q):
     """G_5, eq. (43) as printed."""
-    d1, d2, d3, k1, k2, k3, m, g = _unpack(params, q)
+    d1, d2, d3, _, k2, _, m, g = _unpack(params, q)
     d = d1 + d2 + d3
     return -(2 * m * g / (d * k2**3)) * (
-        jnp.sin((d1 + d2) * k2) - 0.5 * jnp.sin(2 * (d1 + d2) * k2) - jnp.sin(d1 * k2) + 0.5 * jnp.sin(2 * d1 * k2)
+        jnp.sin((d1 + d2) * k2)
+        - 0.5 * jnp.sin(2 * (d1 + d2) * k2)
+        - jnp.sin(d1 * k2)
+        + 0.5 * jnp.sin(2 * d1 * k2)
     ) + (m * g / (d * k2**2)) * (
         (d1 + d2) * (jnp.cos((d1 + d2) * k2) - jnp.cos(2 * (d1 + d2) * k2))
         - d1 * (jnp.cos(d1 * k2) - jnp.cos(2 * d1 * k2))
@@ -139,7 +142,7 @@ def G5(params, q):
 
 def G6(params, q):
     """G_6, eq. (44) as printed."""
-    d1, d2, d3, k1, k2, k3, m, g = _unpack(params, q)
+    d1, d2, d3, _, _, k3, m, g = _unpack(params, q)
     d = d1 + d2 + d3
     return -(2 * m * g / (d * k3**3)) * (
         jnp.sin((d1 + d2 + d3) * k3)
@@ -168,7 +171,7 @@ def B1(params, q):
 
 def B2(params, q):
     """B_2, eq. (46) as printed."""
-    d1, d2, d3, k1, k2, k3, _, _ = _unpack(params, q)
+    d1, d2, d3, _, k2, k3, _, _ = _unpack(params, q)
     kb2, kb3 = params.kb[1], params.kb[2]
     return 0.5 * kb2 * (PI - 0.5 * (d1 + d2) * k2) ** 2 + 0.5 * kb3 * (
         (PI - 0.5 * (d1 + d2 + d3) * k3) ** 2 - (PI - 0.5 * (d1 + d2) * k3) ** 2
@@ -177,19 +180,19 @@ def B2(params, q):
 
 def B3(params, q):
     """B_3, eq. (47) as printed."""
-    d1, d2, d3, k1, k2, k3, _, _ = _unpack(params, q)
+    d1, d2, d3, _, _, k3, _, _ = _unpack(params, q)
     return 0.5 * params.kb[2] * (PI - 0.5 * (d1 + d2 + d3) * k3) ** 2
 
 
 def B4(params, q):
     """B_4, eq. (48) as printed: `(1/6) pi d1^3 k1` should be `(1/6) d1^3 k1` (erratum E5)."""
-    d1, d2, d3, k1, k2, k3, _, _ = _unpack(params, q)
+    d1, _, _, k1, _, _, _, _ = _unpack(params, q)
     return 0.5 * params.kb[0] * (-0.5 * PI * d1**2 + (1 / 6) * PI * d1**3 * k1)
 
 
 def B5(params, q):
     """B_5, eq. (49) as printed (erratum E5: the spurious pi in the cubic terms)."""
-    d1, d2, d3, k1, k2, k3, _, _ = _unpack(params, q)
+    d1, d2, _, _, k2, _, _, _ = _unpack(params, q)
     return (
         0.5
         * params.kb[1]
@@ -202,7 +205,7 @@ def B5(params, q):
 
 def B6(params, q):
     """B_6, eq. (50) as printed (erratum E5: the spurious pi in the cubic terms)."""
-    d1, d2, d3, k1, k2, k3, _, _ = _unpack(params, q)
+    d1, d2, d3, _, _, k3, _, _ = _unpack(params, q)
     return (
         0.5
         * params.kb[2]
