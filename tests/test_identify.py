@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.signal import savgol_filter
 
-from jaxsoft import PCC, InputTable, Paper2007, Params, simulate
+from jaxsoft import PCC, InputTable, Params, simulate
 from jaxsoft.cli import main
 from jaxsoft.identify import fit
 from jaxsoft.identify.equation_error import initialize, savgol
@@ -34,15 +34,18 @@ def inputs(seed=0):
     return lambda t, q, qd: offset + amp * jnp.sum(jnp.sin(2 * jnp.pi * freq * t + phase), axis=0)
 
 
-def clean_log(model=MODEL, params=TRUE, omega_dt=None):
+def clean_log(hidden_stiffening=0.0):
     """Simulated through the inputs sampled at the log's rate and linearly interpolated:
-    the input model the fit assumes (a log records tau only at its samples)."""
-    q0 = jnp.concatenate([params.rest_length, jnp.zeros(1)])
-    t = np.arange(int(round(DURATION / DT)) + 1) * DT
-    table = InputTable(jnp.asarray(t), jax.vmap(inputs(), (0, None, None))(jnp.asarray(t), q0, q0))
-    traj = simulate(model, params, q0, jnp.zeros(2), table, dt=1e-3, t1=DURATION, save_every=int(DT / 1e-3))
+    the input model the fit assumes (a log records tau only at its samples). With
+    `hidden_stiffening` c, the arm also feels an unlogged force `-c kappa^3` (N m^2): a
+    hardening bending law the PCC model cannot reproduce."""
+    q0 = jnp.concatenate([TRUE.rest_length, jnp.zeros(1)])
+    t = jnp.arange(int(round(DURATION / DT)) + 1) * DT
+    table = InputTable(t, jax.vmap(inputs(), (0, None, None))(t, q0, q0))
+    plant = lambda t_, q, qd: table(t_) - hidden_stiffening * jnp.array([0.0, 1.0]) * q[1] ** 3
+    traj = simulate(MODEL, TRUE, q0, jnp.zeros(2), plant, dt=1e-3, t1=DURATION, save_every=int(DT / 1e-3))
     assert bool(traj.ok), traj.message()
-    return np.asarray(traj.t), np.asarray(traj.q), np.asarray(traj.tau)
+    return np.asarray(traj.t), np.asarray(traj.q), np.asarray(jax.vmap(table)(jnp.asarray(traj.t)))
 
 
 @pytest.fixture(scope="module")
@@ -101,9 +104,8 @@ def test_intervals_cover_truth_in_at_least_16_of_20_seeds(clean):
 
 
 def test_mismatched_model_converges_and_reports_misfit():
-    """Data from Paper2007 (another kinematics and bending law) fitted with PCC."""
-    paper = Paper2007(1)
-    t, q, tau = clean_log(paper, TRUE.replace(kb=8.0))
+    """Data with an unmodelled hardening bending law, fitted with PCC from the equation-error start."""
+    t, q, tau = clean_log(hidden_stiffening=0.02)
     sigma = 0.01 * np.std(q, axis=0)
     log = Log(t=t, q=q + np.random.default_rng(5).normal(size=q.shape) * sigma, tau=tau, qd=None,
               meta={**MASS, "noise_std": sigma.tolist()}, source="paper2007")
