@@ -55,7 +55,13 @@ def summarize(theta, H, cost, n_residuals, labels):
                 warnings.append(
                     f"{labels[i]} and {labels[j]} are nearly confounded (correlation {correlation[i, j]:+.3f})"
                 )
+    for i in np.flatnonzero(std_log > 1.0):
+        warnings.append(
+            f"{labels[i]} is poorly determined: its 95 % interval spans a factor {np.exp(min(2 * Z95 * std_log[i], 700.0)):.3g}"
+        )
     value = np.exp(theta)
+    with np.errstate(over="ignore"):  # an undetermined entry's upper limit is inf
+        high = np.exp(theta + Z95 * std_log)
     return {
         "residual_variance": float(variance),
         "dof": int(dof),
@@ -63,7 +69,7 @@ def summarize(theta, H, cost, n_residuals, labels):
         "value": value,
         "std_error": value * std_log,
         "ci95_low": np.exp(theta - Z95 * std_log),
-        "ci95_high": np.exp(theta + Z95 * std_log),
+        "ci95_high": high,
         "correlation": correlation,
         "warnings": warnings,
     }
