@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 
 from jaxsoft import PCC, InputTable, Params, simulate
 from jaxsoft.control import multisine, on_joint
-from jaxsoft.integrate import NONFINITE, NONPOSITIVE_LENGTH, OK, simulate_in_chunks
+from jaxsoft.integrate import NONFINITE, NONPOSITIVE_LENGTH, OK, SOLVERS, simulate_in_chunks
 
 
 def arm(n):
@@ -203,19 +203,24 @@ def test_matches_diffrax_rk4_tableau_to_rounding():
 
 @pytest.mark.parametrize("solver, order", [("rk4", 4), ("semi_implicit_euler", 1)])
 def test_convergence_order(solver, order):
-    """Halving dt divides the end-state error by 2^order (16 for RK4, 2 for symplectic Euler)."""
+    """Halving dt divides the end-state error by 2^order (16 for RK4, 2 for symplectic
+    Euler). One compiled loop serves every dt (simulate itself is the scan of this step,
+    checked against diffrax above)."""
     model, params, q0, qd0, inputs = arm(2)
+    step = SOLVERS[solver]
     t1 = 0.24
 
-    def end(dt):
-        traj = simulate(
-            model, params, q0, qd0, inputs, dt=dt, t1=t1, save_every=int(round(t1 / dt)), solver=solver
+    @jax.jit
+    def end(n):
+        dt = t1 / n
+        y = jax.lax.fori_loop(
+            0, n, lambda k, y: step(model, params, y, k * dt, dt, inputs), jnp.concatenate([q0, qd0])
         )
-        return np.asarray(traj.q[-1])
+        return y[:4]
 
-    ref = end(2.5e-4 if solver == "rk4" else 1e-5)
-    dts = [4e-3, 2e-3, 1e-3] if solver == "rk4" else [4e-4, 2e-4, 1e-4]
-    errors = [np.abs(end(dt) - ref).max() for dt in dts]
+    ns = [60, 120, 240] if solver == "rk4" else [600, 1200, 2400]
+    ref = end(960 if solver == "rk4" else 24000)
+    errors = [float(jnp.max(jnp.abs(end(n) - ref))) for n in ns]
     rates = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
     np.testing.assert_allclose(rates, order, atol=0.25 * order)
 
