@@ -1,0 +1,89 @@
+"""Constant-curvature arc functions, exact with all derivatives at zero curvature.
+
+An arc of curvature kappa and length l, started at the origin along +x, ends at
+`g(kappa, l) = l c(kappa l)` (complex notation, x + i z) with
+
+    c(u) = (exp(iu) - 1) / (iu) = sinc(u) + i u versinc(u).
+
+`arc_functions(u)` returns `cos u`, `sin u` and the real and imaginary parts of
+c, c' and c'' in one pass: below |u| = 1 from the Maclaurin series (18 terms, exact
+to rounding; polynomials, so autodiff through them is exact too), above from the
+closed forms in `r = 1/u`:
+
+    c   = -i (E - 1) r
+    c'  = E r + i (E - 1) r^2
+    c'' = i E r - 2 E r^2 - 2 i (E - 1) r^3,      E = exp(iu).
+
+All transcendental work (one sine, one cosine, one reciprocal per point) happens
+here, which keeps the XLA graph of the dynamics small.
+"""
+
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+_ORDER = 18  # terms of c's series: (iu)^n / (n+1)!, n < _ORDER
+
+
+class ArcFunctions(NamedTuple):
+    cos: object
+    sin: object
+    c_re: object
+    c_im: object
+    dc_re: object
+    dc_im: object
+    ddc_re: object
+    ddc_im: object
+
+
+def _series_coefficients(derivative):
+    """Real coefficients (by power of u) of the real and imaginary parts of c^(derivative)."""
+    re, im = {}, {}
+    for n in range(derivative, _ORDER + derivative):
+        coefficient = math.perm(n, derivative) / math.factorial(n + 1)
+        power = n - derivative
+        quarter = n % 4  # i^n = 1, i, -1, -i
+        if quarter in (0, 2):
+            re[power] = coefficient * (1 if quarter == 0 else -1)
+        else:
+            im[power] = coefficient * (1 if quarter == 1 else -1)
+    return re, im
+
+
+def _horner(coefficients, u, u2):
+    """sum_p a_p u^p for powers of one parity, evaluated in u^2."""
+    powers = sorted(coefficients)
+    odd = powers[0] % 2
+    acc = 0.0
+    for p in reversed(powers):
+        acc = coefficients[p] + u2 * acc
+    return u * acc if odd else acc
+
+
+_SERIES = [_series_coefficients(k) for k in range(3)]
+
+
+def arc_functions(u):
+    """`cos u`, `sin u`, and c, c', c'' (real, imaginary parts) at `u`, any shape."""
+    small = jnp.abs(u) < 1.0
+    cos, sin = jnp.cos(u), jnp.sin(u)
+    r = 1.0 / jnp.where(small, 1.0, u)
+    r2 = r * r
+    r3 = r2 * r
+    cm1 = cos - 1.0
+    exact = (
+        sin * r,
+        -cm1 * r,
+        cos * r - sin * r2,
+        sin * r + cm1 * r2,
+        -sin * r - 2.0 * cos * r2 + 2.0 * sin * r3,
+        cos * r - 2.0 * sin * r2 - 2.0 * cm1 * r3,
+    )
+    u2 = u * u
+    series = [_horner(part, u, u2) for derivative in _SERIES for part in derivative]
+    values = jnp.stack([jnp.where(small, s, e) for s, e in zip(series, exact)])
+    # Dividing by a runtime 1 (u * 0 is not folded for floats) makes XLA store these
+    # values once: otherwise it re-evaluates both branches inside every consumer.
+    values = values / (u * 0.0 + 1.0)[None]
+    return ArcFunctions(cos, sin, *values)
