@@ -1,5 +1,9 @@
 """jaxsoft: differentiable dynamics and identification of planar extensible continuum arms."""
 
+from jaxsoft.xla_flags import enable_small_loop_kernels as _enable_small_loop_kernels
+
+_enable_small_loop_kernels()
+
 from jaxsoft.integrate import InputTable as InputTable
 from jaxsoft.integrate import Status as Status
 from jaxsoft.integrate import Trajectory as Trajectory
