@@ -23,18 +23,18 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "data"))
 
-from make_synthetic import TRUE, make  # noqa: E402
+from make_synthetic import TRUE, make
 
-from jaxsoft.identify import fit  # noqa: E402
-from jaxsoft.identify.equation_error import initialize  # noqa: E402
-from jaxsoft.identify.parameterization import FreeSet  # noqa: E402
-from jaxsoft.io import load_log, write_log  # noqa: E402
-from jaxsoft.models import PCC  # noqa: E402
+from jaxsoft.identify import fit
+from jaxsoft.identify.equation_error import initialize
+from jaxsoft.identify.parameterization import FreeSet
+from jaxsoft.io import load_log, write_log
+from jaxsoft.models import PCC
 
 FREE = ("kb", "ke", "rest_length")
 
@@ -43,19 +43,46 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--solvers", default="fd,jvp", help="Jacobian methods timed in-process")
     args = parser.parse_args(argv)
-    results = {"machine": platform.platform(), "cpus": os.cpu_count(), "jax": jax.__version__, "dtype": "float64",
-               "log": "10 s at 1 kHz, 3 sections, 1 % noise", "free": list(FREE), "n_free": 9, "target_s": 20.0}
+    results = {
+        "machine": platform.platform(),
+        "cpus": os.cpu_count(),
+        "jax": jax.__version__,
+        "dtype": "float64",
+        "log": "10 s at 1 kHz, 3 sections, 1 % noise",
+        "free": list(FREE),
+        "n_free": 9,
+        "target_s": 20.0,
+    }
     with tempfile.TemporaryDirectory() as tmp:
         t, q, tau, sigma, _ = make(seed=0, duration=10.0, save_every=1)
         path = Path(tmp) / "bench_1khz.csv"
-        meta = {"section_mass_kg": np.asarray(TRUE.mass).tolist(), "gravity_m_s2": 9.81, "noise_std": sigma.tolist()}
+        meta = {
+            "section_mass_kg": np.asarray(TRUE.mass).tolist(),
+            "gravity_m_s2": 9.81,
+            "noise_std": sigma.tolist(),
+        }
         write_log(path, t, q, tau, metadata=meta)
         fixed = {"damping": np.asarray(TRUE.damping).tolist()}
         job = Path(tmp) / "job.toml"
-        job.write_text(f'free = {json.dumps(list(FREE))}\n[fixed]\ndamping = {fixed["damping"]}\n')
+        job.write_text(f"free = {json.dumps(list(FREE))}\n[fixed]\ndamping = {fixed['damping']}\n")
         start = time.perf_counter()
-        cli = subprocess.run([sys.executable, "-m", "jaxsoft.cli", "identify", str(path), "--config", str(job),
-                              "--out", str(Path(tmp) / "out"), "--no-plots"], capture_output=True, text=True)
+        cli = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "jaxsoft.cli",
+                "identify",
+                str(path),
+                "--config",
+                str(job),
+                "--out",
+                str(Path(tmp) / "out"),
+                "--no-plots",
+            ],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
         results["cli_wall_s"] = time.perf_counter() - start
         if cli.returncode != 0:
             raise SystemExit(f"jaxsoft identify failed:\n{cli.stderr}")
@@ -74,17 +101,31 @@ def main(argv=None):
             start = time.perf_counter()
             result = fit(log, model=model, free=FREE, fixed=TRUE, jacobian=method, open_loop=False)
             wall = time.perf_counter() - start
-            error = {name: float(np.max(np.abs(np.asarray(getattr(result.params, name)) / np.asarray(getattr(TRUE, name)) - 1)))
-                     for name in FREE}
+            error = {
+                name: float(
+                    np.max(
+                        np.abs(np.asarray(getattr(result.params, name)) / np.asarray(getattr(TRUE, name)) - 1)
+                    )
+                )
+                for name in FREE
+            }
             results["solvers"][f"levenberg_marquardt_{method}"] = {
-                "wall_s": wall, "iterations": result.iterations, "timings_s": result.timings, "max_rel_error": error}
+                "wall_s": wall,
+                "iterations": result.iterations,
+                "timings_s": result.timings,
+                "max_rel_error": error,
+            }
     print(f"{'what':<36}{'seconds':>10}")
-    print(f"{'jaxsoft identify (CLI, incl. compile)':<36}{results['cli_wall_s']:10.1f}   target {results['target_s']:.0f}")
+    print(
+        f"{'jaxsoft identify (CLI, incl. compile)':<36}{results['cli_wall_s']:10.1f}   target {results['target_s']:.0f}"
+    )
     print(f"{'equation error (first call)':<36}{results['initializer_first_s']:10.2f}")
     print(f"{'equation error (compiled)':<36}{results['initializer_s']:10.2f}")
     for name, entry in results["solvers"].items():
-        print(f"{name:<36}{entry['wall_s']:10.1f}   {entry['iterations']} iterations, max rel. error "
-              f"{max(entry['max_rel_error'].values()):.1e}")
+        print(
+            f"{name:<36}{entry['wall_s']:10.1f}   {entry['iterations']} iterations, max rel. error "
+            f"{max(entry['max_rel_error'].values()):.1e}"
+        )
     out = ROOT / "benchmarks" / "results" / "identify.json"
     out.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {out.relative_to(ROOT)}")

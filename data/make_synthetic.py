@@ -21,8 +21,8 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxsoft import PCC, InputTable, Params, simulate  # noqa: E402
-from jaxsoft.io import write_json, write_log  # noqa: E402
+from jaxsoft import PCC, InputTable, Params, simulate
+from jaxsoft.io import write_json, write_log
 
 HERE = Path(__file__).resolve().parent
 NOISE_FRACTION = 0.01
@@ -52,11 +52,13 @@ def multisine(seed, n_tones=4, f_min=0.2, f_max=3.0):
     return tau
 
 
-def make(params=TRUE, model=None, seed=0, duration=10.0, dt=1e-3, save_every=1, noise_fraction=NOISE_FRACTION):
+def make(
+    params=TRUE, model=None, seed=0, duration=10.0, dt=1e-3, save_every=1, noise_fraction=NOISE_FRACTION
+):
     """Simulate and add noise. **Returns:** `(t, q_noisy, tau, noise_std (6,), q_clean)`."""
     model = model or PCC(3)
     q0 = jnp.concatenate([params.rest_length, jnp.zeros(3)])
-    t = jnp.arange(int(round(duration / (dt * save_every))) + 1) * (dt * save_every)
+    t = jnp.arange(round(duration / (dt * save_every)) + 1) * (dt * save_every)
     table = InputTable(t, jax.vmap(multisine(seed), (0, None, None))(t, q0, q0))
     traj = simulate(model, params, q0, jnp.zeros(6), table, dt=dt, t1=duration, save_every=save_every)
     if not bool(traj.ok):
@@ -68,8 +70,10 @@ def make(params=TRUE, model=None, seed=0, duration=10.0, dt=1e-3, save_every=1, 
 
 
 def params_json(params, model_name="PCC"):
-    return {name: np.asarray(getattr(params, name)).tolist() for name in ("mass", "kb", "ke", "rest_length", "damping", "gravity")} | {
-        "model": model_name, "n_sections": params.n_sections}
+    return {
+        name: np.asarray(getattr(params, name)).tolist()
+        for name in ("mass", "kb", "ke", "rest_length", "damping", "gravity")
+    } | {"model": model_name, "n_sections": params.n_sections}
 
 
 LOGS = {
@@ -84,7 +88,7 @@ def main(argv=None):
     parser.add_argument("--force", action="store_true", help="overwrite existing files")
     args = parser.parse_args(argv)
     for name, (seed, duration, step) in LOGS.items():
-        save_every = int(round(step / 1e-3))
+        save_every = round(step / 1e-3)
         t, q, tau, sigma, _ = make(seed=seed, duration=duration, save_every=save_every)
         meta = {
             "description": f"synthetic 3-section PCC arm, multisine inputs (seed {seed}), "

@@ -82,7 +82,9 @@ class Log:
             try:
                 d_std, kappa_std = float(noise["d_std_m"]), float(noise["kappa_std_per_m"])
             except (TypeError, ValueError):
-                raise LogError(f"{self.meta.get('_sidecar', self.source)}: measurement_noise values must be numbers, got {noise}") from None
+                raise LogError(
+                    f"{self.meta.get('_sidecar', self.source)}: measurement_noise values must be numbers, got {noise}"
+                ) from None
             return np.concatenate([np.full(n, d_std), np.full(n, kappa_std)])
         return _meta_array(self, ("noise_std",), 2 * n)
 
@@ -196,7 +198,9 @@ def _meta_array(log, keys, size):
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise LogError(f"{log.meta.get('_sidecar', log.source)}: {keys[0]} must be numbers, got {value!r}") from None
+        raise LogError(
+            f"{log.meta.get('_sidecar', log.source)}: {keys[0]} must be numbers, got {value!r}"
+        ) from None
     if array.ndim == 0:
         return np.full(size, float(array))
     if array.shape != (size,):
@@ -259,7 +263,9 @@ def _read_sidecar(path, sidecar):
         else:
             meta = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError, tomllib.TOMLDecodeError) as error:
-        raise LogError(f"{sidecar}: not valid {sidecar.suffix.lstrip('.').upper() or 'JSON'}: {error}") from None
+        raise LogError(
+            f"{sidecar}: not valid {sidecar.suffix.lstrip('.').upper() or 'JSON'}: {error}"
+        ) from None
     if not isinstance(meta, dict):
         raise LogError(f"{sidecar}: expected an object of metadata keys, got {type(meta).__name__}")
     return _check_meta(meta, sidecar)
@@ -292,7 +298,9 @@ def _check_meta(meta, source):
         try:
             array = np.asarray(value, dtype=float)
         except (TypeError, ValueError):
-            raise LogError(f"{source}: {keys[0]} must be a number or a list of numbers, got {value!r}") from None
+            raise LogError(
+                f"{source}: {keys[0]} must be a number or a list of numbers, got {value!r}"
+            ) from None
         if size == 1 and array.ndim != 0:
             raise LogError(f"{source}: {keys[0]} must be one number, got {value!r}")
         if not np.all(np.isfinite(array)) or (what == "positive" and np.any(array <= 0)):
@@ -325,7 +333,7 @@ def _read_npz(path):
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {key: np.array(data[key]) for key in data.files}
-    except Exception as error:  # np.load raises many types (zipfile, pickle, OSError) for bad files
+    except Exception as error:  # noqa: BLE001 (np.load raises zipfile, pickle, OS errors...)
         raise LogError(f"{path}: not a readable NPZ file ({type(error).__name__}: {error})") from None
     for key in ("t", "q", "tau"):
         if key not in arrays:
@@ -386,9 +394,15 @@ def _read_csv(path, n_sections):
             f"(header has: {', '.join(header)})"
         )
     for name in index:
-        if name.startswith(("d", "kappa", "tau")) and _is_joint_column(name) and _joint_number(name) > _limit(name, n):
-            raise LogError(f"{path}: line {header_line}: column {name!r} exceeds the {n} sections of the sidecar")
-    rate_names = column_names(n, with_rates=True)[len(wanted):]
+        if (
+            name.startswith(("d", "kappa", "tau"))
+            and _is_joint_column(name)
+            and _joint_number(name) > _limit(name, n)
+        ):
+            raise LogError(
+                f"{path}: line {header_line}: column {name!r} exceeds the {n} sections of the sidecar"
+            )
+    rate_names = column_names(n, with_rates=True)[len(wanted) :]
     present = [name for name in rate_names if name in index]
     if present and len(present) != len(rate_names):
         missing = [name for name in rate_names if name not in index]
@@ -399,7 +413,9 @@ def _read_csv(path, n_sections):
     table = np.empty((len(rows) - 1, len(columns)))
     for r, (number, row) in enumerate(rows[1:]):
         if len(row) != len(header):
-            raise LogError(f"{path}: line {number}: {len(row)} fields, the header has {len(header)} (truncated row?)")
+            raise LogError(
+                f"{path}: line {number}: {len(row)} fields, the header has {len(header)} (truncated row?)"
+            )
         for c, name in enumerate(columns):
             cell = row[index[name]].strip()
             try:

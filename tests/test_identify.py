@@ -40,7 +40,7 @@ def clean_log(hidden_stiffening=0.0):
     `hidden_stiffening` c, the arm also feels an unlogged force `-c kappa^3` (N m^2): a
     hardening bending law the PCC model cannot reproduce."""
     q0 = jnp.concatenate([TRUE.rest_length, jnp.zeros(1)])
-    t = jnp.arange(int(round(DURATION / DT)) + 1) * DT
+    t = jnp.arange(round(DURATION / DT) + 1) * DT
     table = InputTable(t, jax.vmap(inputs(), (0, None, None))(t, q0, q0))
     plant = lambda t_, q, qd: table(t_) - hidden_stiffening * jnp.array([0.0, 1.0]) * q[1] ** 3
     traj = simulate(MODEL, TRUE, q0, jnp.zeros(2), plant, dt=1e-3, t1=DURATION, save_every=int(DT / 1e-3))
@@ -80,7 +80,9 @@ def test_equation_error_is_exact_on_clean_data(clean):
 
 
 def test_recovers_truth_from_three_times_away(clean):
-    start = TRUE.replace(kb=3 * TRUE.kb, ke=TRUE.ke / 3, rest_length=3 * TRUE.rest_length, damping=3 * TRUE.damping)
+    start = TRUE.replace(
+        kb=3 * TRUE.kb, ke=TRUE.ke / 3, rest_length=3 * TRUE.rest_length, damping=3 * TRUE.damping
+    )
     result = fit(noisy(clean, 0), model=MODEL, init=start, open_loop=False)
     assert result.converged, result.message
     for name, tol in (("kb", 0.02), ("ke", 0.02), ("rest_length", 0.02), ("damping", 0.10)):
@@ -107,8 +109,14 @@ def test_mismatched_model_converges_and_reports_misfit():
     """Data with an unmodelled hardening bending law, fitted with PCC from the equation-error start."""
     t, q, tau = clean_log(hidden_stiffening=0.02)
     sigma = 0.01 * np.std(q, axis=0)
-    log = Log(t=t, q=q + np.random.default_rng(5).normal(size=q.shape) * sigma, tau=tau, qd=None,
-              meta={**MASS, "noise_std": sigma.tolist()}, source="paper2007")
+    log = Log(
+        t=t,
+        q=q + np.random.default_rng(5).normal(size=q.shape) * sigma,
+        tau=tau,
+        qd=None,
+        meta={**MASS, "noise_std": sigma.tolist()},
+        source="paper2007",
+    )
     result = fit(log, model=MODEL, free=("kb", "ke", "rest_length", "damping"))
     assert result.converged, result.message
     assert result.metrics["chi2_per_dof"] > 2.0  # the misfit is reported, not hidden
@@ -131,6 +139,13 @@ def test_cli_end_to_end(tmp_path, clean):
     assert params["free"] == ["kb[1]", "ke[1]", "rest_length[1]", "damping[1]", "damping[2]"]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["converged"] and metrics["predictions"][0]["kind"] == "open_loop"
-    assert {p.name for p in out.glob("*.png")} == {"loss.png", "fit_0.png", "residuals_0.png", "open_loop_1.png"}
+    assert {p.name for p in out.glob("*.png")} == {
+        "loss.png",
+        "fit_0.png",
+        "residuals_0.png",
+        "open_loop_1.png",
+    }
     assert (tmp_path / "arm.csv").read_bytes() == before
-    assert main(["identify", str(tmp_path / "arm.csv"), "--out", str(out)]) == 2  # no overwrite without --force
+    assert (
+        main(["identify", str(tmp_path / "arm.csv"), "--out", str(out)]) == 2
+    )  # no overwrite without --force

@@ -49,8 +49,10 @@ def test_column_order_free_extra_columns_ignored(tmp_path):
     names = column_names(N)
     table = np.concatenate([t[:, None], q, tau, np.ones((t.size, 1))], axis=1)
     order = np.random.default_rng(0).permutation(len(names) + 1)
-    header = (names + ["temperature"])
-    lines = [",".join(header[i] for i in order)] + [",".join(repr(float(row[i])) for i in order) for row in table]
+    header = names + ["temperature"]
+    lines = [",".join(header[i] for i in order)] + [
+        ",".join(repr(float(row[i])) for i in order) for row in table
+    ]
     (tmp_path / "x.csv").write_text("\n".join(lines) + "\n")
     log = load_log(tmp_path / "x.csv")
     np.testing.assert_array_equal(log.q, q)
@@ -116,7 +118,11 @@ def corrupt(kind, data):
         expect = ["missing column", names[renamed]]
     elif kind in ("nan", "inf", "text"):
         cells = lines[row].split(",")
-        cells[col] = {"nan": "nan", "inf": "-inf", "text": data.draw(st.sampled_from(["abc", "1.2.3", "--", "0x"]))}[kind]
+        cells[col] = {
+            "nan": "nan",
+            "inf": "-inf",
+            "text": data.draw(st.sampled_from(["abc", "1.2.3", "--", "0x"])),
+        }[kind]
         lines[row] = ",".join(cells)
         expect = [f"line {row + 1}", names[col]]
     elif kind == "shuffled_times":
@@ -157,16 +163,41 @@ def corrupt(kind, data):
         lines = lines[:5]
         expect = ["too short"]
     elif kind == "bad_sidecar":
-        sidecar = data.draw(st.sampled_from(["{not json", '{"n_sections": "three"}', '{"section_mass_kg": [1, -1, 1]}',
-                                              '{"gravity_m_s2": "g"}', '[1, 2]', '{"section_mass_kg": [1, 2]}']))
+        sidecar = data.draw(
+            st.sampled_from(
+                [
+                    "{not json",
+                    '{"n_sections": "three"}',
+                    '{"section_mass_kg": [1, -1, 1]}',
+                    '{"gravity_m_s2": "g"}',
+                    "[1, 2]",
+                    '{"section_mass_kg": [1, 2]}',
+                ]
+            )
+        )
         expect = ["json"]
     else:
         raise AssertionError(kind)
     return "\n".join(lines) + ("\n" if lines else ""), sidecar, expect
 
 
-KINDS = ["missing_column", "renamed_column", "nan", "inf", "text", "shuffled_times", "repeated_time", "non_uniform",
-         "wrong_sections", "negative_length", "empty", "header_only", "truncated", "too_short", "bad_sidecar"]
+KINDS = [
+    "missing_column",
+    "renamed_column",
+    "nan",
+    "inf",
+    "text",
+    "shuffled_times",
+    "repeated_time",
+    "non_uniform",
+    "wrong_sections",
+    "negative_length",
+    "empty",
+    "header_only",
+    "truncated",
+    "too_short",
+    "bad_sidecar",
+]
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

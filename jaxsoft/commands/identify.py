@@ -8,7 +8,17 @@ import time
 import tomllib
 from pathlib import Path
 
-FIT_KEYS = ("segment_s", "free_states", "holdout", "open_loop", "window_s", "omega_dt", "max_iter", "ftol", "jacobian")
+FIT_KEYS = (
+    "segment_s",
+    "free_states",
+    "holdout",
+    "open_loop",
+    "window_s",
+    "omega_dt",
+    "max_iter",
+    "ftol",
+    "jacobian",
+)
 
 
 def register(subparsers):
@@ -49,7 +59,9 @@ def load_job(path):
     if unknown:
         raise ValueError(f"{path}: unknown [fit] keys {sorted(unknown)} (expected {list(FIT_KEYS)})")
     for key in ("logs", "validate"):
-        job[key] = [str((path.parent / p).resolve()) if not Path(p).is_absolute() else p for p in job.get(key, [])]
+        job[key] = [
+            str((path.parent / p).resolve()) if not Path(p).is_absolute() else p for p in job.get(key, [])
+        ]
     return job
 
 
@@ -81,16 +93,31 @@ def run(args) -> int:
     if (out / "params.json").exists() and not args.force:
         raise FileExistsError(f"{out}/params.json exists (use --force to overwrite)")
     start = time.perf_counter()
-    print(f"jaxsoft identify: {len(logs)} log(s), {sum(l.t.size for l in logs)} samples, model {name}, "
-          f"free {', '.join(free)}", file=sys.stderr)
+    print(
+        f"jaxsoft identify: {len(logs)} log(s), {sum(l.t.size for l in logs)} samples, model {name}, "
+        f"free {', '.join(free)}",
+        file=sys.stderr,
+    )
 
     def progress(iteration, cost, lam, step):
-        print(f"  iteration {iteration:3d}  loss {cost:14.6g}  lambda {lam:8.1e}  step {step:9.2e}  "
-              f"({time.perf_counter() - start:6.1f} s)", file=sys.stderr, flush=True)
+        print(
+            f"  iteration {iteration:3d}  loss {cost:14.6g}  lambda {lam:8.1e}  step {step:9.2e}  "
+            f"({time.perf_counter() - start:6.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
 
     result = fit(
-        logs, model=model, free=free, fixed=job.get("fixed"), init=job.get("init"), bounds=job.get("bounds"),
-        priors=job.get("priors"), validate=job["validate"] or None, callback=progress, **kwargs,
+        logs,
+        model=model,
+        free=free,
+        fixed=job.get("fixed"),
+        init=job.get("init"),
+        bounds=job.get("bounds"),
+        priors=job.get("priors"),
+        validate=job["validate"] or None,
+        callback=progress,
+        **kwargs,
     )
     print(result.summary())
     for entry in result.metrics["predictions"]:
@@ -99,6 +126,9 @@ def run(args) -> int:
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     written = write_outputs(result, out, force=args.force, plot=not args.no_plots)
-    print(f"{result.message}; {result.iterations} iterations, {time.perf_counter() - start:.1f} s; "
-          f"wrote {len(written)} files to {out}", file=sys.stderr)
+    print(
+        f"{result.message}; {result.iterations} iterations, {time.perf_counter() - start:.1f} s; "
+        f"wrote {len(written)} files to {out}",
+        file=sys.stderr,
+    )
     return 0

@@ -42,7 +42,9 @@ def savgol(x, window, order, deriv=0, dt=1.0):
     """
     x = np.asarray(x, dtype=float)
     if window % 2 == 0 or window <= order or x.shape[0] < window:
-        raise ValueError(f"Savitzky-Golay: need an odd window > order {order} and <= {x.shape[0]} samples, got {window}")
+        raise ValueError(
+            f"Savitzky-Golay: need an odd window > order {order} and <= {x.shape[0]} samples, got {window}"
+        )
     half = window // 2
     windows = np.lib.stride_tricks.sliding_window_view(x, window, axis=0)  # (T - 2 half, C, window)
     out = np.empty_like(x)
@@ -55,7 +57,7 @@ def savgol(x, window, order, deriv=0, dt=1.0):
 
 def smoothing_window(dt, window_s):
     """Odd window (samples) spanning about `window_s` seconds, at least 7."""
-    window = max(7, int(round(window_s / dt)))
+    window = max(7, round(window_s / dt))
     return window + 1 - window % 2
 
 
@@ -130,9 +132,16 @@ def initialize(model, logs, free, base, window_s=0.05):
     y = np.concatenate(blocks_y)  # (S, 2N)
     phi1 = np.concatenate(blocks_1)  # (S, 2N, 5N)
     phic = np.concatenate(blocks_c)  # (S, 2N, N)
-    groups = {"mass": phi1[..., :n], "kb": phi1[..., n : 2 * n], "ke": phi1[..., 2 * n : 3 * n],
-              "damping": phi1[..., 3 * n :]}
-    known = {name: np.asarray(getattr(base, name), dtype=float) for name in ("mass", "kb", "ke", "rest_length", "damping")}
+    groups = {
+        "mass": phi1[..., :n],
+        "kb": phi1[..., n : 2 * n],
+        "ke": phi1[..., 2 * n : 3 * n],
+        "damping": phi1[..., 3 * n :],
+    }
+    known = {
+        name: np.asarray(getattr(base, name), dtype=float)
+        for name in ("mass", "kb", "ke", "rest_length", "damping")
+    }
     free_names = set(free.names)
     columns, labels, rhs = [], [], y.copy()
     for name in ("mass", "kb", "damping"):
@@ -171,7 +180,9 @@ def initialize(model, logs, free, base, window_s=0.05):
     if rank < len(columns):
         for k in np.flatnonzero(s <= tol):
             names = [f"{labels[j][0]}[{labels[j][1] + 1}]" for j in np.flatnonzero(np.abs(Vt[k]) > 0.3)]
-            warnings.append(f"equation error: the data do not determine the combination of {', '.join(names)}")
+            warnings.append(
+                f"equation error: the data do not determine the combination of {', '.join(names)}"
+            )
     inv_s = np.where(s > tol, 1.0 / np.where(s > tol, s, 1.0), 0.0)
     solution = (Vt.T @ (inv_s * (U.T @ b))) / col_scale
     values = {name: known[name].copy() for name in known}
@@ -192,6 +203,11 @@ def initialize(model, logs, free, base, window_s=0.05):
             )
             values[name][bad] = known[name][bad]
     params = base.replace(**{name: values[name] for name in free.names})
-    info = {"rank": rank, "n_unknowns": len(columns), "condition": float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
-            "rows": int(y.shape[0]), "warnings": warnings}
+    info = {
+        "rank": rank,
+        "n_unknowns": len(columns),
+        "condition": float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
+        "rows": int(y.shape[0]),
+        "warnings": warnings,
+    }
     return params, info

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.identify import equation_error, output_error, solvers, uncertainty
-from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params, field_size
+from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params
 from jaxsoft.io import Log, load_logs
 from jaxsoft.params import Params
 
@@ -59,7 +59,9 @@ class FitResult:
         out["model"] = type(self.model).__name__
         out["n_sections"] = self.model.n_sections
         out["free"] = list(self.labels)
-        out["estimate_log"] = np.log(np.concatenate([np.asarray(getattr(self.params, n)) for n in self.free.names])).tolist()
+        out["estimate_log"] = np.log(
+            np.concatenate([np.asarray(getattr(self.params, n)) for n in self.free.names])
+        ).tolist()
         out["covariance_log"] = np.asarray(self.covariance_log).tolist()
         out["uncertainty"] = {
             name: {
@@ -104,7 +106,10 @@ def _template(logs, model, fixed):
     gravity = logs[0].gravity
     placeholder = Params(
         mass=mass if mass is not None else np.ones(n),
-        kb=1.0, ke=1000.0, rest_length=d_mean, damping=0.1,
+        kb=1.0,
+        ke=1000.0,
+        rest_length=d_mean,
+        damping=0.1,
         gravity=9.81 if gravity is None else gravity,
     )
     if isinstance(fixed, Params):
@@ -119,7 +124,9 @@ def _bound_arrays(free, bounds):
         if name not in free.names:
             raise ValueError(f"bounds given for {name!r}, which is not free ({free.names})")
         part = free.slices()[name]
-        lower[part] = np.log(np.maximum(np.broadcast_to(np.asarray(lo, float), (part.stop - part.start,)), 1e-300))
+        lower[part] = np.log(
+            np.maximum(np.broadcast_to(np.asarray(lo, float), (part.stop - part.start,)), 1e-300)
+        )
         upper[part] = np.log(np.broadcast_to(np.asarray(hi, float), (part.stop - part.start,)))
     return lower, upper
 
@@ -204,7 +211,9 @@ def fit(
     free = FreeSet(tuple(free), n)
     template, mass_known = _template(logs, model, fixed)
     if not mass_known and "mass" not in free.names:
-        raise ValueError("section masses are unknown: give them in the sidecar (section_mass_kg), in fixed, or free them")
+        raise ValueError(
+            "section masses are unknown: give them in the sidecar (section_mass_kg), in fixed, or free them"
+        )
     lower, upper = _bound_arrays(free, bounds)
     prior_mean, prior_std = _prior_arrays(free, priors)
     warnings = []
@@ -219,8 +228,8 @@ def fit(
     clock["initializer"] = time.perf_counter() - clock["start"]
     noise = _noise_levels(logs, noise_std, window_s)
     T = min(log.t.shape[0] for log in logs)
-    train_stop = int(round(T * (1.0 - holdout)))
-    length = max(4, min(int(round(segment_s / logs[0].dt)) + 1, train_stop))
+    train_stop = round(T * (1.0 - holdout))
+    length = max(4, min(round(segment_s / logs[0].dt) + 1, train_stop))
     span = None if holdout == 0 else (0, train_stop)
 
     theta, y0, solution = theta0, None, None
@@ -228,13 +237,21 @@ def fit(
         n_sub, omega = output_error.substeps(model, free.unpack(jnp.asarray(theta), template), logs, omega_dt)
         seg = output_error.make_segments(logs, length, n_sub, noise, window_s, span)
         y0 = np.asarray(seg.y0) if y0 is None or y0.shape != seg.y0.shape else y0
-        problem = _problem(model, free, free_states, jacobian, seg, template, prior_mean, prior_std, lower, upper)
-        solution = solvers.levenberg_marquardt(problem, theta, y0, max_iter=max_iter, ftol=ftol, callback=callback)
+        problem = _problem(
+            model, free, free_states, jacobian, seg, template, prior_mean, prior_std, lower, upper
+        )
+        solution = solvers.levenberg_marquardt(
+            problem, theta, y0, max_iter=max_iter, ftol=ftol, callback=callback
+        )
         theta, y0 = solution["theta"], solution["y0"]
-        n_sub_final, _ = output_error.substeps(model, free.unpack(jnp.asarray(theta), template), logs, omega_dt)
+        n_sub_final, _ = output_error.substeps(
+            model, free.unpack(jnp.asarray(theta), template), logs, omega_dt
+        )
         if n_sub_final <= n_sub:
             break
-        warnings.append(f"the fitted arm is stiffer than the start: refitting with {n_sub_final} RK4 sub-steps per sample")
+        warnings.append(
+            f"the fitted arm is stiffer than the start: refitting with {n_sub_final} RK4 sub-steps per sample"
+        )
     clock["output_error"] = time.perf_counter() - clock["start"] - clock["initializer"]
     params = free.unpack(jnp.asarray(theta), template)
     H, _, cost = solvers.assemble(problem, solution["blocks"], theta)
@@ -245,8 +262,14 @@ def fit(
         warnings.append(f"output error did not converge: {solution['message']}")
     parts = free.slices()
     metrics = {
-        "cost": cost, "n_residuals": n_res, "chi2_per_dof": stats["residual_variance"], "iterations": solution["iterations"],
-        "n_sub": n_sub, "omega_max_rad_s": omega, "segment_length": length, "n_segments": int(seg.q.shape[0]),
+        "cost": cost,
+        "n_residuals": n_res,
+        "chi2_per_dof": stats["residual_variance"],
+        "iterations": solution["iterations"],
+        "n_sub": n_sub,
+        "omega_max_rad_s": omega,
+        "segment_length": length,
+        "n_segments": int(seg.q.shape[0]),
         "noise_std": [np.asarray(x).tolist() for x in noise],
         "equation_error": None if info is None else {k: v for k, v in info.items() if k != "warnings"},
     }
@@ -260,27 +283,58 @@ def fit(
         if holdout > 0:
             predictions.append(("holdout", _slice(log, train_stop, log.t.shape[0]), noise[i]))
     validate = _as_logs(validate) if validate else []
-    predictions += [("validation", log, sigma) for log, sigma in zip(validate, _noise_levels(validate, noise_std, window_s))]
+    predictions += [
+        ("validation", log, sigma)
+        for log, sigma in zip(validate, _noise_levels(validate, noise_std, window_s))
+    ]
     metrics["predictions"] = []
     for kind, log, sigma in predictions:
         sim = output_error.simulate_log(model, params, log, n_sub, window_s)
         ok = bool(np.all(np.isfinite(sim)))
-        traces.append({"kind": kind, "log": log.source, "t": log.t, "measured": log.q, "simulated": sim, "noise_std": sigma})
+        traces.append(
+            {
+                "kind": kind,
+                "log": log.source,
+                "t": log.t,
+                "measured": log.q,
+                "simulated": sim,
+                "noise_std": sigma,
+            }
+        )
         metrics["predictions"].append(
-            {"kind": kind, "log": log.source, "start_s": float(log.t[0]), "duration_s": float(log.t[-1] - log.t[0]),
-             "ok": ok, "nrmse": nrmse(log.q, sim).tolist() if ok else None}
+            {
+                "kind": kind,
+                "log": log.source,
+                "start_s": float(log.t[0]),
+                "duration_s": float(log.t[-1] - log.t[0]),
+                "ok": ok,
+                "nrmse": nrmse(log.q, sim).tolist() if ok else None,
+            }
         )
     clock["predict"] = time.perf_counter() - clock["predict"]
     clock["total"] = time.perf_counter() - clock["start"]
     del clock["start"]
     return FitResult(
-        model=model, params=params, init=start, free=free, labels=free.labels(),
+        model=model,
+        params=params,
+        init=start,
+        free=free,
+        labels=free.labels(),
         std_error={name: stats["std_error"][parts[name]] for name in free.names},
         ci95_low={name: stats["ci95_low"][parts[name]] for name in free.names},
         ci95_high={name: stats["ci95_high"][parts[name]] for name in free.names},
-        covariance_log=stats["covariance_log"], correlation=stats["correlation"], history=solution["history"],
-        converged=solution["converged"], message=solution["message"], iterations=solution["iterations"],
-        metrics=metrics, warnings=warnings, timings=clock, n_sub=n_sub, segment_length=length, traces=traces,
+        covariance_log=stats["covariance_log"],
+        correlation=stats["correlation"],
+        history=solution["history"],
+        converged=solution["converged"],
+        message=solution["message"],
+        iterations=solution["iterations"],
+        metrics=metrics,
+        warnings=warnings,
+        timings=clock,
+        n_sub=n_sub,
+        segment_length=length,
+        traces=traces,
     )
 
 
@@ -324,15 +378,37 @@ def _fit_metrics(r, seg, logs, noise):
         for s in np.flatnonzero(mine):
             k = seg.start[s]
             sim[k : k + seg.length] = q[s] + err[s]
-        traces.append({"kind": "fit", "log": log.source, "t": log.t, "measured": log.q, "simulated": sim,
-                       "noise_std": noise[i]})
+        traces.append(
+            {
+                "kind": "fit",
+                "log": log.source,
+                "t": log.t,
+                "measured": log.q,
+                "simulated": sim,
+                "noise_std": noise[i],
+            }
+        )
         e = err[mine].reshape(-1, q.shape[-1])
         measured = q[mine].reshape(-1, q.shape[-1])
-        out.append({"log": log.source, "rms_error": np.sqrt(np.mean(e**2, axis=0)).tolist(),
-                    "nrmse": (np.sqrt(np.mean(e**2, axis=0)) / np.maximum(np.std(measured, axis=0), 1e-300)).tolist()})
+        out.append(
+            {
+                "log": log.source,
+                "rms_error": np.sqrt(np.mean(e**2, axis=0)).tolist(),
+                "nrmse": (
+                    np.sqrt(np.mean(e**2, axis=0)) / np.maximum(np.std(measured, axis=0), 1e-300)
+                ).tolist(),
+            }
+        )
     return out, traces
 
 
 def _slice(log, start, stop):
     qd = None if log.qd is None else log.qd[start:stop]
-    return Log(t=log.t[start:stop], q=log.q[start:stop], tau=log.tau[start:stop], qd=qd, meta=log.meta, source=log.source)
+    return Log(
+        t=log.t[start:stop],
+        q=log.q[start:stop],
+        tau=log.tau[start:stop],
+        qd=qd,
+        meta=log.meta,
+        source=log.source,
+    )

@@ -37,8 +37,8 @@ class Segments:
     weight: jax.Array
     y0: jax.Array
     h: jax.Array
-    log_index: tuple = dataclasses.field(metadata=dict(static=True))
-    start: tuple = dataclasses.field(metadata=dict(static=True))
+    log_index: tuple = dataclasses.field(metadata={"static": True})
+    start: tuple = dataclasses.field(metadata={"static": True})
 
     @property
     def length(self) -> int:
@@ -71,7 +71,9 @@ def make_segments(logs, length, n_sub, noise_std, window_s=0.05, span=None):
     dt = logs[0].dt
     for log in logs:
         if abs(log.dt - dt) > 1e-9 * dt:
-            raise ValueError(f"logs fitted jointly need one sampling step: {logs[0].source} has {dt} s, {log.source} {log.dt} s")
+            raise ValueError(
+                f"logs fitted jointly need one sampling step: {logs[0].source} has {dt} s, {log.source} {log.dt} s"
+            )
     taus, qs, weights, y0s, index, starts = [], [], [], [], [], []
     fine = np.arange(2 * (length - 1) * n_sub + 1) / (2 * n_sub)  # in samples
     for i, log in enumerate(logs):
@@ -79,7 +81,9 @@ def make_segments(logs, length, n_sub, noise_std, window_s=0.05, span=None):
         lo, hi = (0, log.t.shape[0]) if span is None else span
         for k in range(lo, hi - length + 1, length):
             window = log.tau[k : k + length]
-            taus.append(np.stack([np.interp(fine, np.arange(length), column) for column in window.T], axis=-1))
+            taus.append(
+                np.stack([np.interp(fine, np.arange(length), column) for column in window.T], axis=-1)
+            )
             qs.append(log.q[k : k + length])
             weights.append(1.0 / noise_std[i])
             y0s.append(np.concatenate([q_s[k], qd_s[k]]))
@@ -88,8 +92,13 @@ def make_segments(logs, length, n_sub, noise_std, window_s=0.05, span=None):
     if not qs:
         raise ValueError(f"the logs are shorter than one segment of {length} samples")
     return Segments(
-        tau_half=jnp.asarray(np.stack(taus)), q=jnp.asarray(np.stack(qs)), weight=jnp.asarray(np.stack(weights)),
-        y0=jnp.asarray(np.stack(y0s)), h=jnp.asarray(dt / n_sub), log_index=tuple(index), start=tuple(starts),
+        tau_half=jnp.asarray(np.stack(taus)),
+        q=jnp.asarray(np.stack(qs)),
+        weight=jnp.asarray(np.stack(weights)),
+        y0=jnp.asarray(np.stack(y0s)),
+        h=jnp.asarray(dt / n_sub),
+        log_index=tuple(index),
+        start=tuple(starts),
     )
 
 
@@ -160,11 +169,18 @@ def normal_equations(model, free, free_states, method, theta, y0, seg, base):
 
     r, jac = jax.vmap(one)(y0, seg.tau_half, seg.q, seg.weight)
     Jt = jac[..., :P]
-    out = {"cost": jnp.sum(r**2), "r": r, "Htt": jnp.einsum("srp,srk->pk", Jt, Jt), "gt": jnp.einsum("srp,sr->p", Jt, r)}
+    out = {
+        "cost": jnp.sum(r**2),
+        "r": r,
+        "Htt": jnp.einsum("srp,srk->pk", Jt, Jt),
+        "gt": jnp.einsum("srp,sr->p", Jt, r),
+    }
     if free_states:
         Jy = jac[..., P:]
         out.update(
-            Hty=jnp.einsum("srp,sry->spy", Jt, Jy), Hyy=jnp.einsum("srx,sry->sxy", Jy, Jy), gy=jnp.einsum("sry,sr->sy", Jy, r)
+            Hty=jnp.einsum("srp,sry->spy", Jt, Jy),
+            Hyy=jnp.einsum("srx,sry->sxy", Jy, Jy),
+            gy=jnp.einsum("sry,sr->sy", Jy, r),
         )
     return out
 

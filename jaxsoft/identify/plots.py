@@ -17,7 +17,9 @@ def _png(fig):
 
 
 def channel_names(n_sections):
-    return [f"d{i} [m]" for i in range(1, n_sections + 1)] + [f"kappa{i} [1/m]" for i in range(1, n_sections + 1)]
+    return [f"d{i} [m]" for i in range(1, n_sections + 1)] + [
+        f"kappa{i} [1/m]" for i in range(1, n_sections + 1)
+    ]
 
 
 def _figure(n_joints):
@@ -26,7 +28,9 @@ def _figure(n_joints):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    return plt.subplots(n_joints // 2, 2, figsize=(11, 2.2 * (n_joints // 2) + 0.8), sharex=True, squeeze=False)
+    return plt.subplots(
+        n_joints // 2, 2, figsize=(11, 2.2 * (n_joints // 2) + 0.8), sharex=True, squeeze=False
+    )
 
 
 def trajectories_png(t, measured, simulated, title):

@@ -31,7 +31,9 @@ def metrics_dict(result):
         "timings_s": result.timings,
         "labels": list(result.labels),
         "correlation": np.asarray(result.correlation).tolist(),
-        "initial_estimate": {name: np.asarray(getattr(result.init, name)).tolist() for name in result.free.names},
+        "initial_estimate": {
+            name: np.asarray(getattr(result.init, name)).tolist() for name in result.free.names
+        },
         **result.metrics,
     }
 
@@ -57,14 +59,26 @@ def write_outputs(result, out, force=False, plot=True):
     written.append(out / "loss.png")
     for i, trace in enumerate(result.traces):
         name = Path(trace["log"]).name
-        title = {"fit": "multiple-shooting fit", "open_loop": "open-loop prediction", "holdout": "held-out prediction",
-                 "validation": "validation (open loop)"}[trace["kind"]]
+        title = {
+            "fit": "multiple-shooting fit",
+            "open_loop": "open-loop prediction",
+            "holdout": "held-out prediction",
+            "validation": "validation (open loop)",
+        }[trace["kind"]]
         path = out / f"{trace['kind']}_{i}.png"
-        write_atomic(path, plots.trajectories_png(trace["t"], trace["measured"], trace["simulated"], f"{title}: {name}"), force=force)
+        write_atomic(
+            path,
+            plots.trajectories_png(trace["t"], trace["measured"], trace["simulated"], f"{title}: {name}"),
+            force=force,
+        )
         written.append(path)
         if trace["kind"] == "fit":
             path = out / f"residuals_{i}.png"
             residual = trace["measured"] - trace["simulated"]
-            write_atomic(path, plots.residuals_png(trace["t"], residual, trace["noise_std"], f"residuals: {name}"), force=force)
+            write_atomic(
+                path,
+                plots.residuals_png(trace["t"], residual, trace["noise_std"], f"residuals: {name}"),
+                force=force,
+            )
             written.append(path)
     return written

@@ -31,7 +31,9 @@ def prior_terms(problem, theta):
     """`(cost, gradient, Hessian)` of the prior residuals `(exp(theta) - mean) / std`."""
     has = np.isfinite(problem.prior_std)
     value = np.exp(theta)
-    r = np.where(has, (value - np.nan_to_num(problem.prior_mean)) / np.where(has, problem.prior_std, 1.0), 0.0)
+    r = np.where(
+        has, (value - np.nan_to_num(problem.prior_mean)) / np.where(has, problem.prior_std, 1.0), 0.0
+    )
     j = np.where(has, value / np.where(has, problem.prior_std, 1.0), 0.0)
     return float(r @ r), j * r, np.diag(j * j)
 
@@ -112,6 +114,13 @@ def levenberg_marquardt(problem, theta, y0, *, max_iter=40, ftol=1e-7, xtol=1e-7
             converged, message = True, "converged (cost or step below tolerance)"
             break
     return {
-        "theta": theta, "y0": y0, "cost": cost, "history": history, "iterations": iteration, "converged": converged,
-        "message": message, "blocks": blocks, "seconds": time.perf_counter() - start,
+        "theta": theta,
+        "y0": y0,
+        "cost": cost,
+        "history": history,
+        "iterations": iteration,
+        "converged": converged,
+        "message": message,
+        "blocks": blocks,
+        "seconds": time.perf_counter() - start,
     }
