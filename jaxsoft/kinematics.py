@@ -6,9 +6,8 @@ An arc of curvature kappa and length l, started at the origin along +x, ends at
     c(u) = (exp(iu) - 1) / (iu) = sinc(u) + i u versinc(u).
 
 `arc_functions(u)` returns `cos u`, `sin u` and the real and imaginary parts of
-c, c' and c'' in one pass: below |u| = 1 from the Maclaurin series (18 terms, exact
-to rounding; polynomials, so autodiff through them is exact too), above from the
-closed forms in `r = 1/u`:
+c, c' and c'' in one pass: below |u| = 1 from the Maclaurin series (exact to rounding; polynomials, so autodiff through them is exact too), above from the
+closed forms in `r = 1/u` (the series length follows the dtype):
 
     c   = -i (E - 1) r
     c'  = E r + i (E - 1) r^2
@@ -23,7 +22,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-_ORDER = 18  # terms of c's series: (iu)^n / (n+1)!, n < _ORDER
+# Terms of c's series (iu)^n / (n+1)!, n < order, that reach rounding for |u| < 1.
+_ORDER = {8: 18, 4: 11, 2: 8}  # by itemsize: float64, float32, float16/bfloat16
 
 
 class ArcFunctions(NamedTuple):
@@ -37,10 +37,10 @@ class ArcFunctions(NamedTuple):
     ddc_im: object
 
 
-def _series_coefficients(derivative):
+def _series_coefficients(derivative, order):
     """Real coefficients (by power of u) of the real and imaginary parts of c^(derivative)."""
     re, im = {}, {}
-    for n in range(derivative, _ORDER + derivative):
+    for n in range(derivative, order + derivative):
         coefficient = math.perm(n, derivative) / math.factorial(n + 1)
         power = n - derivative
         quarter = n % 4  # i^n = 1, i, -1, -i
@@ -61,7 +61,7 @@ def _horner(coefficients, u, u2):
     return u * acc if odd else acc
 
 
-_SERIES = [_series_coefficients(k) for k in range(3)]
+_SERIES = {size: [_series_coefficients(k, order) for k in range(3)] for size, order in _ORDER.items()}
 
 
 def arc_functions(u):
@@ -81,7 +81,8 @@ def arc_functions(u):
         cos * r - 2.0 * sin * r2 - 2.0 * cm1 * r3,
     )
     u2 = u * u
-    series = [_horner(part, u, u2) for derivative in _SERIES for part in derivative]
+    coefficients = _SERIES[jnp.dtype(u.dtype).itemsize]
+    series = [_horner(part, u, u2) for derivative in coefficients for part in derivative]
     values = jnp.stack([jnp.where(small, s, e) for s, e in zip(series, exact)])
     # Dividing by a runtime 1 (u * 0 is not folded for floats) makes XLA store these
     # values once: otherwise it re-evaluates both branches inside every consumer.

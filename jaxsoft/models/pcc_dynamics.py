@@ -75,6 +75,23 @@ def _moment_pairs():
 _MOMENT_PAIRS = _moment_pairs()
 
 
+def _sums_below(x):
+    """`[sum_{i > c} x_i for c in 0..N-1]` as a list of scalars."""
+    out, acc = [], jnp.zeros_like(x[0])
+    for i in reversed(range(x.shape[0])):
+        out.append(acc)
+        acc = acc + x[i]
+    return out[::-1]
+
+
+def _pick(values, index):
+    """`values[index]` for a list of scalars and a static integer array (no gather)."""
+    index = np.asarray(index)
+    if index.ndim == 0:
+        return values[int(index)]
+    return jnp.stack([_pick(values, row) for row in index])
+
+
 def inertia_and_forces(q, qd, lam, w, mass, gravity):
     """`M(q)` and `sum_n mu_n J_n^T (a_n + g e_z)` (Coriolis-centripetal plus gravity).
 
@@ -158,13 +175,11 @@ def inertia_and_forces(q, qd, lam, w, mass, gravity):
     section = np.concatenate([np.arange(n), np.arange(n)])
     kind = ["d"] * n + ["k"] * n
 
-    # Upstream-upstream: suffix sums over the sections below both joints.
-    suffix = lambda x: jnp.flip(jnp.cumsum(jnp.flip(x)))  # noqa: E731  sum_{i >= c}
-    pad = lambda x: jnp.concatenate([x, jnp.zeros((1,), x.dtype)])  # noqa: E731
-    below = lambda x: pad(suffix(x))[1:]  # noqa: E731  sum_{i > c}, c = 0..N-1
-    m_b, Q_b, S_b = below(m_sec), below(Q), (below(S[0]), below(S[1]))
+    # Upstream-upstream: sums over the sections below both joints (static indices only:
+    # gathers would cost more than the arithmetic under vmap).
     c = np.maximum(section[:, None], section[None, :])
-    mc, Qc, Sc = m_b[c], Q_b[c], (S_b[0][c], S_b[1][c])
+    mc, Qc = _pick(_sums_below(m_sec), c), _pick(_sums_below(Q), c)
+    Sc = (_pick(_sums_below(S[0]), c), _pick(_sums_below(S[1]), c))
     Uj, Ul = ((U[0][:, None], U[1][:, None]), (U[0][None, :], U[1][None, :]))
     Pjj, Pll = ((Pj[0][:, None], Pj[1][:, None]), (Pj[0][None, :], Pj[1][None, :]))
     bj, bl = beta[:, None], beta[None, :]
@@ -182,13 +197,13 @@ def inertia_and_forces(q, qd, lam, w, mass, gravity):
     upstream_of = jnp.asarray(section[:, None] < section[None, :], q.dtype)
     same = jnp.asarray(section[:, None] == section[None, :], q.dtype)
     own_block = jnp.stack(
-        [jnp.stack([own[(kind[j], kind[l])][section[j]] for l in range(2 * n)]) for j in range(2 * n)]
+        [jnp.stack([own[(kind[j], kind[l])][int(section[j])] for l in range(2 * n)]) for j in range(2 * n)]
     )
     M = M + upstream_of * cross + (upstream_of * cross).T + same * own_block
 
     # Force: sum over lower sections of <U_j, F_i> + beta_j (H_i - <i P_j, F_i>), plus own terms.
-    F_b, H_b = (below(F[0]), below(F[1])), below(H)
-    Fs, Hs = _take(F_b, section), H_b[section]
+    Fs = (_pick(_sums_below(F[0]), section), _pick(_sums_below(F[1]), section))
+    Hs = _pick(_sums_below(H), section)
     force = _dot(U, Fs) + beta * (Hs - _dot(_times_i(Pj), Fs))
     force = force + jnp.concatenate([own_force["d"], own_force["k"]])
     return M, force
