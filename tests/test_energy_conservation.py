@@ -43,8 +43,7 @@ def test_energy_drift_fourth_order_and_small():
     measured order lies between 4 and 5 (about 4.85 here). Non-conservative dynamics
     give p near 0."""
     qd0 = jnp.zeros(6)
-    omega0 = float(fastest_mode(MODEL, CONSERVATIVE, Q0))
-    n_fine = int(np.ceil(T1 * omega0 / 0.045 / 100)) * 100
+    n_fine = 2500  # omega_max ~ 11.7 rad/s along the motion: omega_max dt ~ 0.047
     fine, traj = energy_drift(CONSERVATIVE, Q0, qd0, n_fine)
     coarse, _ = energy_drift(CONSERVATIVE, Q0, qd0, n_fine // 2)
     omega_max = float(

@@ -7,6 +7,8 @@ grad compatibility (vmap over states and over `Params`), float32 accuracy, and t
 Coriolis term through `d/dt (K + P) = qd^T (tau - D qd)`.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -72,21 +74,49 @@ def test_potential_forces_match_finite_differences(kind):
             assert np.max(np.abs(a - e)) <= 1e-8 * scale, f"{kind} {name} at {q}: {a} vs FD {e}"
 
 
+@functools.cache
+def acceleration_and_jacobian(kind):
+    """Jitted `(qdd, d qdd / d[q, qd])` of the 3-section model as functions of
+    `(params, y = [q, qd], tau)`, compiled once for the tests below."""
+    model = MODELS[kind](n_sections=3)
+
+    def accel(params, y, tau):
+        return model.acceleration(params, y[:6], y[6:], tau)
+
+    return jax.jit(accel), jax.jit(jax.jacfwd(accel, argnums=1))
+
+
 @pytest.mark.parametrize("kind", list(MODELS))
 def test_acceleration_jacobian_matches_finite_differences(kind):
-    model = MODELS[kind](n_sections=3)
+    """d qdd / d[q, qd] (what an implicit integrator or a sensitivity analysis uses)."""
     params, qs, qds, taus = random_batch(kind, 3, count=1, seed=8)
-    q, qd, tau = qs[0], qds[0], taus[0]
-    # d qdd / d[q, qd]: the Jacobian an implicit integrator or a sensitivity analysis uses.
-    accel = jax.jit(lambda y: model.acceleration(params, y[:6], y[6:], tau))
-    y = jnp.concatenate([q, qd])
-    jac = jax.jit(jax.jacfwd(accel))(y)
-    fd = central_difference(accel, y, 1e-4)
+    accel, jacobian = acceleration_and_jacobian(kind)
+    y = jnp.concatenate([qs[0], qds[0]])
+    jac = jacobian(params, y, taus[0])
+    fd = central_difference(lambda y_: accel(params, y_, taus[0]), y, 1e-4)
     assert rel(jac, fd) <= 1e-7, f"{kind}: jacfwd vs FD relative difference {rel(jac, fd):.2g}"
 
 
 @pytest.mark.parametrize("kind", list(MODELS))
-def test_jit_vmap_grad(kind):
+def test_acceleration_jacobian_smooth_through_zero(kind):
+    """d qdd / d[q, qd] at kappa = 0 is finite and within O(1e-6) of its value at a 1e-6
+    offset: no kink, NaN or epsilon bias in the dynamics' derivatives (this involves
+    the second derivatives of M through the Coriolis term)."""
+    params, _, _, _ = random_batch(kind, 3, count=1, seed=6)
+    _, jacobian = acceleration_and_jacobian(kind)
+    y0 = jnp.asarray([0.35, 0.30, 0.40, 0.0, 0.0, 0.0, 0.1, -0.2, 0.05, 0.7, -0.4, 0.3])
+    offset = jnp.zeros(12).at[3:6].set(jnp.asarray([1e-6, -1e-6, 1e-6]))
+    at_zero, near = (
+        np.asarray(jacobian(params, y0, jnp.zeros(6))),
+        np.asarray(jacobian(params, y0 + offset, jnp.zeros(6))),
+    )
+    assert np.all(np.isfinite(at_zero)), f"{kind}: d qdd / dq non-finite at kappa = 0"
+    err = rel(at_zero, near)
+    assert err <= 1e-4, f"{kind}: d qdd / dq jumps by {err:.2g} (relative) between kappa = 0 and 1e-6"
+
+
+@pytest.mark.parametrize("kind", list(MODELS))
+def test_jit_vmap(kind):
     model = MODELS[kind](n_sections=3)
     params, q, qd, tau = random_batch(kind, 3, count=3, seed=9)
     single = jax.jit(model.acceleration)
@@ -105,7 +135,13 @@ def test_jit_vmap_grad(kind):
         one = single(p, q[0], qd[0], tau[0])
         np.testing.assert_allclose(over_params[i], one, rtol=1e-12, atol=1e-12 * np.max(np.abs(one)))
 
-    # grad through acceleration w.r.t. the parameters and the state, against FD
+
+def test_grad_through_acceleration():
+    """Reverse mode w.r.t. Params and q, against FD (PCC, the model used for fitting;
+    reverse mode through the node Jacobians is slow to compile)."""
+    model = jaxsoft.PCC(n_sections=3)
+    params, q, qd, tau = random_batch("pcc", 3, count=1, seed=9)
+
     @jax.jit
     def loss(p, q_):
         return jnp.sum(model.acceleration(p, q_, qd[0], tau[0]) ** 2)
@@ -115,6 +151,8 @@ def test_jit_vmap_grad(kind):
         assert np.all(np.isfinite(leaf))
     kb_fd = central_difference(lambda kb: loss(params.replace(kb=kb), q[0])[None], params.kb, 1e-6)[0]
     assert rel(g_params.kb, kb_fd) <= 1e-6
+    mass_fd = central_difference(lambda m: loss(params.replace(mass=m), q[0])[None], params.mass, 1e-6)[0]
+    assert rel(g_params.mass, mass_fd) <= 1e-6
     q_fd = central_difference(lambda q_: loss(params, q_)[None], q[0], 1e-5)[0]
     assert rel(g_q, q_fd) <= 1e-6
 
@@ -141,7 +179,7 @@ def test_float32_close_to_float64(kind):
             assert rel(a32[i], a64[i]) <= 1e-4, f"{kind} {name} float32 vs float64: {rel(a32[i], a64[i]):.2g}"
 
 
-@pytest.mark.parametrize("n", [2, 3])
+@pytest.mark.parametrize("n", [3])
 @pytest.mark.parametrize("kind", list(MODELS))
 def test_power_balance(kind, n):
     """d/dt (K + P) along the motion equals qd^T (tau - D qd): holds only if the

@@ -3,7 +3,8 @@
 Protects: the energies, their gradients (G, B, E), the mass matrix and the backbone of
 `PCC` and `Paper2007` (float64, relative error <= 1e-10 at random states, including
 negative and large curvatures), M symmetric positive definite, and exactness at and
-near zero curvature (kappa = 0 and 1e-9, with first and second derivatives).
+near zero curvature (kappa = 0 and 1e-9, with first and second derivatives; the
+smoothness of d qdd / dq through kappa = 0 is in `test_models.py`).
 """
 
 import jax
@@ -153,23 +154,6 @@ def test_mass_matrix_gradient_at_zero_matches_sympy_limit(kind, n):
             ref.mass_matrix_gradient(q, params),
             what=f"{kind} dM/dq at kappa={kappa}",
         )
-
-
-@pytest.mark.parametrize("kind", list(MODELS))
-def test_acceleration_jacobian_smooth_through_zero(kind):
-    """d(qdd)/dq at kappa = 0 is finite and within O(1e-6) of its value at a 1e-6
-    offset: no kink, NaN or epsilon bias in the dynamics' derivatives (this involves
-    the second derivatives of M through the Coriolis term)."""
-    model = MODELS[kind](n_sections=3)
-    _, params = random_states(kind, 3, count=1, seed=6)
-    qd = jnp.asarray([0.1, -0.2, 0.05, 0.7, -0.4, 0.3])
-    jac = jax.jit(jax.vmap(jax.jacfwd(lambda q: model.acceleration(params, q, qd, jnp.zeros(6)))))
-    q0 = jnp.asarray([0.35, 0.30, 0.40, 0.0, 0.0, 0.0])
-    offset = jnp.asarray([0.0, 0.0, 0.0, 1e-6, -1e-6, 1e-6])
-    at_zero, near = np.asarray(jac(jnp.stack([q0, q0 + offset])))
-    assert np.all(np.isfinite(at_zero)), f"{kind}: d qdd / dq non-finite at kappa = 0"
-    err = np.max(np.abs(at_zero - near)) / np.max(np.abs(near))
-    assert err <= 1e-4, f"{kind}: d qdd / dq jumps by {err:.2g} (relative) between kappa = 0 and 1e-6"
 
 
 # -- backbone ---------------------------------------------------------------------
