@@ -156,7 +156,7 @@ def corrupt(kind, data):
         lines = lines[:1]
         expect = ["no samples"]
     elif kind == "truncated":
-        cut = data.draw(st.integers(1, len(lines[row]) - 1))
+        cut = data.draw(st.integers(1, lines[row].rfind(",")))  # at least the last field goes
         lines = lines[:row] + [lines[row][:cut]]
         expect = [f"line {row + 1}"]
     elif kind == "too_short":
