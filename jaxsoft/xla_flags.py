@@ -1,12 +1,14 @@
-"""Ask XLA's CPU compiler to emit small loops as single kernels.
+"""Opt-in: ask XLA's CPU compiler to emit small loops as single kernels.
 
 XLA's CPU thunk runtime dispatches every fused kernel of a loop body separately,
 which costs more than the arithmetic of a 3-section arm. Its small-while-loop pass
 compiles a whole `lax.scan` into one function instead, but only below a 1 kB
-threshold by default. jaxsoft raises the threshold (about 3x faster rollouts on
-CPU) when it is imported before JAX starts its backend and `XLA_FLAGS` does not
-already set `xla_backend_extra_options`. Set `JAXSOFT_XLA_FLAGS=0` to leave
-`XLA_FLAGS` alone. Results are identical either way; only speed changes.
+threshold by default. With `JAXSOFT_XLA_FLAGS=1` in the environment, jaxsoft raises
+the threshold when it is imported before JAX starts its backend (and `XLA_FLAGS`
+does not already set `xla_backend_extra_options`). Measured on the 2-core CPU
+(PCC, 3 sections, float64): forward RK4 about 3x faster, but compilation about 8x
+slower (forward 26 s instead of 3.5 s, reverse mode 216 s instead of 25 s), so it
+pays only for long runs of one compiled rollout. Results are identical either way.
 """
 
 import os
@@ -21,12 +23,12 @@ def enable_small_loop_kernels():
     flags = os.environ.get("XLA_FLAGS", "")
     if OPTION in flags:
         return True
-    if os.environ.get("JAXSOFT_XLA_FLAGS", "1") == "0" or "xla_backend_extra_options" in flags:
+    if os.environ.get("JAXSOFT_XLA_FLAGS", "0") != "1" or "xla_backend_extra_options" in flags:
         return False
     if _backend_started():
         warnings.warn(
-            "jaxsoft: JAX's backend started before jaxsoft was imported, so XLA's small-loop "
-            f"kernels stay off (rollouts about 3x slower on CPU). Import jaxsoft first, or set "
+            "jaxsoft: JAX's backend started before jaxsoft was imported, so JAXSOFT_XLA_FLAGS=1 "
+            f"cannot take effect. Import jaxsoft first, or set "
             f"XLA_FLAGS=--xla_backend_extra_options={OPTION}={THRESHOLD}",
             stacklevel=3,
         )
