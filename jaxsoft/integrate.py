@@ -11,10 +11,18 @@ import jax.numpy as jnp
 import numpy as np
 
 OK, NONFINITE, NONPOSITIVE_LENGTH = 0, 1, 2
+# No physical arm reaches 1e8 m, 1/m or their rates: a state beyond it has diverged.
+DIVERGENCE_BOUND = 1e8
 STATUS_MESSAGES = {
     OK: "ok",
-    NONFINITE: "the state became non-finite (NaN or inf): the step is probably unstable, try a smaller dt",
-    NONPOSITIVE_LENGTH: "a section length reached zero or below: the arm collapsed (too soft, or too large a load)",
+    NONFINITE: (
+        f"the state diverged (NaN, inf, or |q|, |qd| above {DIVERGENCE_BOUND:g} in SI units): "
+        "the step is probably unstable, try a smaller dt"
+    ),
+    NONPOSITIVE_LENGTH: (
+        "a section length reached zero or below: the arm collapsed (too soft, or too large a "
+        "load), or the step is unstable (try a smaller dt)"
+    ),
 }
 
 
@@ -168,8 +176,7 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     model.check_params(params)
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {sorted(SOLVERS)}, got {solver!r}")
-    solver_step = SOLVERS[solver]
-    _, n_saves = _step_count(dt, t1, save_every)
+    _step_count(dt, t1, save_every)
     q0 = jnp.asarray(q0)
     dtype = q0.dtype if jnp.issubdtype(q0.dtype, jnp.floating) else jnp.result_type(float)
     q0 = q0.astype(dtype)
@@ -177,8 +184,26 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     n_joints = 2 * model.n_sections
     if q0.shape != (n_joints,) or qd0.shape != (n_joints,):
         raise ValueError(f"q0 and qd0 must have shape ({n_joints},), got {q0.shape} and {qd0.shape}")
-    dt_ = jnp.asarray(dt, dtype)
     t0 = jnp.asarray(t0, dtype)
+    if inputs is not None and not callable(inputs) and not isinstance(inputs, InputTable):
+        inputs = as_input_function(inputs, n_joints, dt, dtype, t0)
+    static = dict(dt=dt, t1=t1, save_every=int(save_every), solver=solver)
+    arrays = (params, q0, qd0, t0)
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((arrays, inputs))):
+        return _rollout(model, *arrays, inputs, **static)
+    # Called outside jit: compile once per (model, inputs structure, dt, t1, ...) and reuse.
+    if all(isinstance(x, (jax.Array, np.ndarray)) for x in jax.tree_util.tree_leaves(inputs)):
+        return _rollout_jit(model, *arrays, inputs, **static)
+    return _rollout_jit_static_inputs(model, *arrays, inputs, **static)
+
+
+def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver):
+    """The scan behind `simulate` (arguments already checked)."""
+    solver_step = SOLVERS[solver]
+    _, n_saves = _step_count(dt, t1, save_every)
+    dtype = q0.dtype
+    n_joints = 2 * model.n_sections
+    dt_ = jnp.asarray(dt, dtype)
     tau_fn = as_input_function(inputs, n_joints, dt, dtype, t0)
 
     # Reverse mode keeps only each step's carry and recomputes the step's internals: a few
@@ -190,7 +215,7 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
         t = t0 + k.astype(dtype) * dt_
         y_new = solver_step(model, params, y, t, dt_, tau_fn)
         new_code = jnp.where(
-            ~jnp.all(jnp.isfinite(y_new)),
+            ~jnp.all(jnp.abs(y_new) <= DIVERGENCE_BOUND),  # also catches NaN and inf
             NONFINITE,
             jnp.where(jnp.any(y_new[: model.n_sections] <= 0), NONPOSITIVE_LENGTH, OK),
         )
@@ -214,6 +239,12 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     tau = jax.vmap(tau_fn)(t, q, qd)
     fail_time = jnp.where(code == OK, jnp.nan, t0 + (fail_step + 1).astype(dtype) * dt_)
     return Trajectory(t=t, q=q, qd=qd, tau=tau, status=Status(code, fail_step, fail_time))
+
+
+_STATIC = ("model", "dt", "t1", "save_every", "solver")
+_rollout_jit = jax.jit(_rollout, static_argnames=_STATIC)
+# Plain Python callables (signals, functions) are hashable: they key the cache themselves.
+_rollout_jit_static_inputs = jax.jit(_rollout, static_argnames=(*_STATIC, "inputs"))
 
 
 def simulate_in_chunks(
