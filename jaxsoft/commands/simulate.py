@@ -27,6 +27,11 @@ import sys
 import tomllib
 from pathlib import Path
 
+from jaxsoft.config import check_keys as _check_keys
+from jaxsoft.config import model_from_table, params_from_table, read_toml
+from jaxsoft.config import positive as _positive
+from jaxsoft.config import vector as _vector
+
 LOG_NAME = "trajectory.csv"
 _TABLES = {"model", "params", "params_file", "initial", "inputs", "run"}
 _SIGNAL_ARGS = {
@@ -51,42 +56,6 @@ def register(subparsers):
     parser.set_defaults(run=run)
 
 
-def _check_keys(table, allowed, where, required=()):
-    if not isinstance(table, dict):
-        raise ValueError(f"{where}: expected a table, got {table!r}")
-    unknown = sorted(set(table) - set(allowed) - set(required))
-    if unknown:
-        raise ValueError(f"{where}: unknown keys {unknown} (allowed: {sorted(set(allowed) | set(required))})")
-    missing = sorted(set(required) - set(table))
-    if missing:
-        raise ValueError(f"{where}: missing keys {missing}")
-
-
-def _vector(value, size, where):
-    import numpy as np
-
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{where}: expected numbers, got {value!r}") from None
-    if array.ndim == 0:
-        array = np.full(size, float(array))
-    if array.shape != (size,):
-        raise ValueError(f"{where}: expected {size} values, got {array.shape[0]}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{where}: values must be finite, got {value!r}")
-    return array
-
-
-def _positive(table, key, where, default=None):
-    value = table.get(key, default)
-    if value is None:
-        raise ValueError(f"{where}: missing {key}")
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{where}: {key} must be a positive number, got {value!r}")
-    return float(value)
-
-
 def read_params_file(path):
     """Params fields from a JSON or TOML file (`jaxsoft identify`'s params.json); other keys ignored."""
     from jaxsoft.params import _FIELDS
@@ -101,37 +70,6 @@ def read_params_file(path):
     if not values:
         raise ValueError(f"{path}: no Params fields ({', '.join(_FIELDS)}) found")
     return values
-
-
-def _params(table, file_values, n_sections):
-    from jaxsoft.params import _FIELDS, Params
-
-    table = dict(table)
-    preset = table.pop("preset", None)
-    if "total_mass" in table and preset != "paper2007":
-        raise ValueError("[params]: total_mass needs preset = 'paper2007' (otherwise give mass per section)")
-    total_mass = _positive(table, "total_mass", "[params]", default=1.0)
-    table.pop("total_mass", None)
-    _check_keys(table, _FIELDS, "[params]")
-    if preset == "soft_arm":
-        base = Params.soft_arm(n_sections)
-    elif preset == "paper2007":
-        base = Params.paper2007(n_sections, total_mass=total_mass)
-    elif preset is None:
-        base = None
-    else:
-        raise ValueError(f"[params]: preset must be 'soft_arm' or 'paper2007', got {preset!r}")
-    values = {} if base is None else {name: getattr(base, name) for name in _FIELDS}
-    values.update(file_values)
-    values.update(table)
-    missing = sorted({"mass", "kb", "ke", "rest_length"} - set(values))
-    if missing:
-        raise ValueError(f"[params]: give a preset, a params_file or every field (missing {missing})")
-    for name, value in values.items():
-        size = 2 * n_sections if name == "damping" else n_sections
-        if name != "gravity":
-            values[name] = _vector(value, size, f"[params] {name}")
-    return Params(**values)
 
 
 def _joint(value, n_sections, where):
@@ -240,24 +178,12 @@ def load_config(path):
     import jax
     import numpy as np
 
-    from jaxsoft.models import PCC, Paper2007
-
     path = Path(path)
-    try:
-        config = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as error:
-        raise ValueError(f"{path}: not valid TOML: {error}") from None
+    config = read_toml(path)
     _check_keys(config, _TABLES, str(path))
-    model_table = config.get("model", {})
-    _check_keys(model_table, {"kind", "n_sections"}, "[model]")
-    kinds = {"pcc": PCC, "paper2007": Paper2007}
-    kind = model_table.get("kind", "pcc")
-    if kind not in kinds:
-        raise ValueError(f"[model]: kind must be one of {sorted(kinds)}, got {kind!r}")
-    n_sections = model_table.get("n_sections", 3)
-    if isinstance(n_sections, bool) or not isinstance(n_sections, int) or n_sections < 1:
-        raise ValueError(f"[model]: n_sections must be a positive integer, got {n_sections!r}")
-    model = kinds[kind](n_sections)
+    model = model_from_table(config.get("model", {}))
+    kind = config.get("model", {}).get("kind", "pcc")
+    n_sections = model.n_sections
 
     run = dict(config.get("run", {}))
     _check_keys(run, {"save_every", "solver", "dtype"}, "[run]", {"dt", "t1"})
@@ -274,7 +200,7 @@ def load_config(path):
     file_values = {}
     if "params_file" in config:
         file_values = read_params_file(path.parent / config["params_file"])
-    params = _params(config.get("params", {}), file_values, n_sections).astype(dtype)
+    params = params_from_table(config.get("params", {}), n_sections, file_values).astype(dtype)
 
     initial = config.get("initial", {})
     _check_keys(initial, {"q0", "qd0"}, "[initial]")

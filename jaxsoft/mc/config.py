@@ -20,7 +20,6 @@ Relative paths are relative to the run file's folder. `dtype = "float64"` turns 
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 import jax
@@ -28,43 +27,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft import control
+from jaxsoft.config import check_keys as _check_keys
+from jaxsoft.config import model_from_table, params_from_table, read_toml
 from jaxsoft.mc.run import channel_names
 from jaxsoft.mc.sampling import PerSample, Posterior, distribution
-from jaxsoft.models import PCC, Paper2007
-from jaxsoft.params import _FIELDS, Params
 
-MODELS = {"pcc": PCC, "paper2007": Paper2007}
 _RUN_KEYS = {
     "n_samples", "seed", "dt", "t1", "save_every", "dtype", "batch_size", "chunk_size", "quantiles", "n_bins",
     "store_trajectories",
 }  # fmt: skip
 _TABLES = {"model", "params", "distributions", "initial", "inputs", "run", "plots"}
-
-
-def _check_keys(table, allowed, where):
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise ValueError(f"{where}: unknown keys {unknown} (allowed: {sorted(allowed)})")
-
-
-def _params(table, n_sections):
-    table = dict(table)
-    preset = table.pop("preset", None)
-    _check_keys(table, set(_FIELDS) | {"total_mass"}, "[params]")
-    if preset == "soft_arm":
-        base = Params.soft_arm(n_sections)
-    elif preset == "paper2007":
-        base = Params.paper2007(n_sections, total_mass=table.pop("total_mass", 1.0))
-    elif preset is None:
-        missing = sorted({"mass", "kb", "ke", "rest_length"} - set(table))
-        if missing:
-            raise ValueError(
-                f"[params]: give preset = 'soft_arm' or 'paper2007', or every field (missing {missing})"
-            )
-        return Params(**table)
-    else:
-        raise ValueError(f"[params]: preset must be 'soft_arm' or 'paper2007', got {preset!r}")
-    return base.replace(**table)
 
 
 def _sinusoid_inputs(table, n_joints):
@@ -105,20 +77,12 @@ def _controller_inputs(table, model, base):
 def load(path):
     """Parse a run file: `(model, base_params, kwargs for montecarlo, plot options)`."""
     path = Path(path)
-    try:
-        config = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as error:
-        raise ValueError(f"{path}: not valid TOML: {error}") from None
+    config = read_toml(path)
     _check_keys(config, _TABLES, str(path))
     if "run" not in config:
         raise ValueError(f"{path}: missing the [run] table (n_samples, dt, t1, ...)")
-    model_table = config.get("model", {})
-    _check_keys(model_table, {"kind", "n_sections"}, "[model]")
-    kind = model_table.get("kind", "pcc")
-    if kind not in MODELS:
-        raise ValueError(f"[model]: kind must be one of {sorted(MODELS)}, got {kind!r}")
-    model = MODELS[kind](int(model_table.get("n_sections", 3)))
-    base = _params(config.get("params", {"preset": "soft_arm"}), model.n_sections)
+    model = model_from_table(config.get("model", {}))
+    base = params_from_table(config.get("params", {"preset": "soft_arm"}), model.n_sections)
     n_joints = 2 * model.n_sections
 
     run = dict(config["run"])
