@@ -52,11 +52,6 @@ def coriolis_from_nodes(mu, dmu, J, a, qd):
     return force
 
 
-def solve_spd(M, rhs):
-    """Solve `M x = rhs` for a small symmetric positive-definite `M`."""
-    return jnp.linalg.solve(M, rhs)
-
-
 def acceleration_autodiff(model, params, q, qd, tau):
     """qdd from the Euler-Lagrange equations of `L = K - P` by nested autodiff.
 

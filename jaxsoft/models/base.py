@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft import dynamics
+from jaxsoft import dynamics, linalg
 
 
 class EnergyTerms(NamedTuple):
@@ -112,7 +112,7 @@ class ContinuumModel:
     def acceleration(self, params, q, qd, tau):
         """`qdd` solving `M qdd + V qd + G + B + E + D qd = tau`, shape `(2N,)`."""
         M, N = self.dynamics_terms(params, q, qd)
-        return dynamics.solve_spd(M, tau - N)
+        return linalg.solve_spd(M, tau - N)
 
     def node_mass_gradient(self, params, q):
         """`d mu / dq`, or None where node masses do not depend on q."""

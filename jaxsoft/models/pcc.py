@@ -6,7 +6,6 @@ import dataclasses
 
 import jax.numpy as jnp
 
-from jaxsoft import linalg
 from jaxsoft.models.base import ContinuumModel, EnergyTerms
 from jaxsoft.models.pcc_dynamics import inertia_and_forces
 from jaxsoft.safe import sinc, sinc3, versinc
@@ -107,8 +106,3 @@ class PCC(ContinuumModel):
         M, inertial_and_gravity = inertia_and_forces(q, qd, lam, w, params.mass, params.gravity)
         B, E = self.elastic_forces(params, q)
         return M, inertial_and_gravity + B + E + params.damping * qd
-
-    def acceleration(self, params, q, qd, tau):
-        """`qdd` solving `M qdd + V qd + G + B + E + D qd = tau`, shape `(2N,)`."""
-        M, N = self.dynamics_terms(params, q, qd)
-        return linalg.solve_spd(M, tau - N)
