@@ -176,3 +176,20 @@ def test_models_check_section_count(model_cls):
 def test_models_need_a_section(model_cls, n):
     with pytest.raises(ValueError, match="n_sections"):
         model_cls(n_sections=n)
+
+
+def test_model_methods_reject_params_and_states_of_the_wrong_size():
+    """Calling a model method directly with 2-section Params or a wrong-length q gives a
+    ValueError naming the sizes, not a broadcasting error from deep inside JAX."""
+    model = jaxsoft.PCC(n_sections=3)
+    q = jnp.array([0.35, 0.35, 0.40, 0.1, 0.2, 0.3])
+    small = jaxsoft.Params.soft_arm(n_sections=2)
+    for call in (
+        lambda: model.acceleration(small, q, q, q),
+        lambda: model.energy_terms(small, q),
+        lambda: jaxsoft.Paper2007().mass_matrix(small, q),
+    ):
+        with pytest.raises(ValueError, match="Params for 2 sections"):
+            call()
+    with pytest.raises(ValueError, match=r"shape \(6,\)"):
+        model.acceleration(jaxsoft.Params.soft_arm(), q[:4], q[:4], q[:4])

@@ -65,33 +65,39 @@ class ContinuumModel:
         lam, w = gauss_legendre_unit(self.n_nodes)
         return jnp.asarray(lam, dtype), jnp.asarray(w, dtype)
 
-    def check_params(self, params):
+    def check_params(self, params, *joint_vectors):
+        """Raise `ValueError` unless `params` and each joint vector fit this model's N."""
+        name = f"{type(self).__name__}(n_sections={self.n_sections})"
         if params.n_sections != self.n_sections:
-            raise ValueError(
-                f"{type(self).__name__}(n_sections={self.n_sections}) got Params for "
-                f"{params.n_sections} sections"
-            )
+            raise ValueError(f"{name} got Params for {params.n_sections} sections")
+        for x in joint_vectors:
+            if jnp.shape(x)[-1:] != (2 * self.n_sections,):
+                raise ValueError(f"{name} expects joint vectors of shape ({2 * self.n_sections},), got {jnp.shape(x)}")
 
     # -- energies and forces ----------------------------------------------------
 
     def potential_energy(self, params, q):
         """Total potential energy, J."""
+        self.check_params(params, q)
         return self.energy_terms(params, q).total
 
     def potential_forces(self, params, q):
         """`(G, B, E)` of the paper's eq. (28): gradients of the gravity, bending and
         extension energies, each shape `(2N,)`."""
+        self.check_params(params, q)
         G = jax.grad(lambda q_: self.energy_terms(params, q_).gravity)(q)
         B, E = self.elastic_forces(params, q)
         return G, B, E
 
     def mass_matrix(self, params, q):
         """Generalized inertia `M(q)`, shape `(2N, 2N)`, symmetric positive definite."""
+        self.check_params(params, q)
         J = jax.jacfwd(self.node_positions)(q)
         return dynamics.mass_matrix_from_nodes(self.node_masses(params, q), J)
 
     def kinetic_energy(self, params, q, qd):
         """`1/2 qd^T M(q) qd`, J."""
+        self.check_params(params, q, qd)
         v = jax.jvp(self.node_positions, (q,), (qd,))[1]
         return 0.5 * jnp.sum(self.node_masses(params, q) * jnp.sum(v * v, axis=-1))
 
@@ -100,6 +106,7 @@ class ContinuumModel:
 
     def dynamics_terms(self, params, q, qd):
         """`(M, N)` with `M qdd + N = tau`: `N = V qd + G + B + E + D qd`."""
+        self.check_params(params, q, qd)
         J, a = dynamics.node_jacobians(self.node_positions, q, qd)
         mu = self.node_masses(params, q)
         dmu = self.node_mass_gradient(params, q)
@@ -111,6 +118,7 @@ class ContinuumModel:
 
     def acceleration(self, params, q, qd, tau):
         """`qdd` solving `M qdd + V qd + G + B + E + D qd = tau`, shape `(2N,)`."""
+        self.check_params(params, tau)
         M, N = self.dynamics_terms(params, q, qd)
         return linalg.solve_spd(M, tau - N)
 

@@ -67,6 +67,7 @@ class Paper2007(ContinuumModel):
 
     def energy_terms(self, params, q):
         """Eq. (11) gravity, eq. (16)-(17) bending (integrated exactly), eq. (19) extension, J."""
+        self.check_params(params, q)
         d, kappa = self.split(q)
         starts, ends = self.boundaries(q)
         total = jnp.sum(d)

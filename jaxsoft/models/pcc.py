@@ -80,6 +80,7 @@ class PCC(ContinuumModel):
 
     def energy_terms(self, params, q):
         """Gravity, bending and extension energies, J (MODEL.md section 2)."""
+        self.check_params(params, q)
         d, kappa = self.split(q)
         bend = kappa * d
         theta0, _, z0 = self.section_frames(q)
@@ -102,6 +103,7 @@ class PCC(ContinuumModel):
 
     def dynamics_terms(self, params, q, qd):
         """`(M, N)` with `M qdd + N = tau`, from closed-form per-section moments."""
+        self.check_params(params, q, qd)
         lam, w = self.quadrature(q.dtype)
         M, inertial_and_gravity = inertia_and_forces(q, qd, lam, w, params.mass, params.gravity)
         B, E = self.elastic_forces(params, q)
