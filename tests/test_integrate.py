@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from jaxsoft import PCC, InputTable, Params, simulate
+from jaxsoft import PCC, InputTable, Params, integrate, simulate
 from jaxsoft.control import multisine, on_joint
 from jaxsoft.integrate import NONFINITE, NONPOSITIVE_LENGTH, OK, SOLVERS, simulate_in_chunks
 
@@ -51,6 +51,27 @@ def test_unstable_step_reports_nonfinite_with_step_and_time():
     assert np.isfinite(last).all()
     assert np.abs(last).max() > 10 * np.abs(np.asarray(q0)).max()  # it was blowing up
     assert "smaller dt" in traj.message() and f"step {k}" in traj.message()
+
+
+def test_finite_but_diverged_state_reports_nonfinite():
+    """A state beyond DIVERGENCE_BOUND (here a curvature rate of 1e9 1/(m s)) is a failure
+    at step 0, even though every number is still finite."""
+    model, params, q0, _, _ = arm(1)
+    qd0 = jnp.array([0.0, 1e9])
+    traj = simulate(model, params, q0, qd0, dt=1e-3, t1=0.01)
+    assert int(traj.status.code) == NONFINITE and int(traj.status.step) == 0
+    assert np.all(np.isnan(np.asarray(traj.q[1:])))
+
+
+def test_outside_jit_one_compilation_serves_every_parameter_value():
+    """Calling simulate from Python twice with the same configuration but other parameter
+    values and initial states reuses the compiled rollout (it used to recompile each call)."""
+    model, params, q0, qd0, _ = arm(1)
+    first = simulate(model, params, q0, qd0, dt=1e-3, t1=0.02)
+    size = integrate._rollout_jit._cache_size()
+    second = simulate(model, params.replace(kb=2.0 * params.kb), 1.01 * q0, qd0, dt=1e-3, t1=0.02)
+    assert integrate._rollout_jit._cache_size() == size
+    assert not np.allclose(np.asarray(first.q), np.asarray(second.q))
 
 
 def test_collapsing_length_reports_nonpositive_length():
