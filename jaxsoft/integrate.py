@@ -107,30 +107,42 @@ def as_input_function(inputs, n_joints, dt, dtype, t0=0.0) -> Callable:
 
 
 def _rhs(model, params, tau_fn, n):
+    """`f(t, y) = [qd, qdd]` for a packed state `y`: an array `(4N,)`, or a list of 4N
+    scalars (the batched layout, `ContinuumModel.acceleration_parts`)."""
+
     def f(t_, y_):
         q, qd = y_[:n], y_[n:]
+        if isinstance(y_, list):
+            tau = tau_fn(t_, jnp.stack(q), jnp.stack(qd))
+            return list(qd) + model.acceleration_parts(params, q, qd, [tau[j] for j in range(n)])
         return jnp.concatenate([qd, model.acceleration(params, q, qd, tau_fn(t_, q, qd))])
 
     return f
 
 
+def _axpy(a, x, y):
+    """`y + a x` for arrays or lists of scalars."""
+    return jax.tree_util.tree_map(lambda xi, yi: yi + a * xi, x, y)
+
+
 def rk4_step(model, params, y, t, dt, tau_fn):
-    """One classical RK4 step of the packed state `y = [q, qd]`, shape `(4N,)`."""
-    f = _rhs(model, params, tau_fn, y.shape[-1] // 2)
+    """One classical RK4 step of the packed state `y = [q, qd]`: an array `(4N,)`, or a
+    list of 4N scalars (batched layout, see `simulate(..., batched=True)`)."""
+    f = _rhs(model, params, tau_fn, len(y) // 2)
     k1 = f(t, y)
-    k2 = f(t + 0.5 * dt, y + 0.5 * dt * k1)
-    k3 = f(t + 0.5 * dt, y + 0.5 * dt * k2)
-    k4 = f(t + dt, y + dt * k3)
-    return y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    k2 = f(t + 0.5 * dt, _axpy(0.5 * dt, k1, y))
+    k3 = f(t + 0.5 * dt, _axpy(0.5 * dt, k2, y))
+    k4 = f(t + dt, _axpy(dt, k3, y))
+    return jax.tree_util.tree_map(lambda y_, a, b, c, d: y_ + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + d), y, k1, k2, k3, k4)
 
 
 def semi_implicit_euler_step(model, params, y, t, dt, tau_fn):
     """One symplectic (semi-implicit) Euler step: `qd += dt qdd(q, qd)`, then `q += dt qd`.
     First order, one dynamics call per step; for quick, rough rollouts."""
-    n = y.shape[-1] // 2
-    q, qd = y[:n], y[n:]
-    qd = qd + dt * model.acceleration(params, q, qd, tau_fn(t, q, qd))
-    return jnp.concatenate([q + dt * qd, qd])
+    n = len(y) // 2
+    qd = _axpy(dt, _rhs(model, params, tau_fn, n)(t, y)[n:], y[n:])
+    q = _axpy(dt, qd, y[:n])
+    return q + qd if isinstance(y, list) else jnp.concatenate([q, qd])
 
 
 SOLVERS = {"rk4": rk4_step, "semi_implicit_euler": semi_implicit_euler_step}
@@ -153,7 +165,7 @@ def _step_count(dt, t1, save_every):
     return n_steps, n_steps // int(save_every)
 
 
-def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0, solver="rk4"):
+def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0, solver="rk4", batched=False):
     """Roll the arm out from `(q0, qd0)` over `[t0, t0 + t1]` with fixed-step RK4.
 
     **Arguments:**
@@ -164,6 +176,12 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     - `dt`: step, s; `t1`: duration, s (a whole number of steps); `save_every`:
       steps between saved samples; `t0`: start time, s (may be traced).
     - `solver`: `"rk4"` (classical, 4th order, default) or `"semi_implicit_euler"`.
+    - `batched`: set True when the call runs under `jax.vmap` (as `montecarlo` and
+      `identify` do). The state is then carried as 4N separate numbers and the dynamics
+      run as a scalar program (`ContinuumModel.acceleration_parts`), in which every
+      operation is elementwise over the batch and vectorised across rollouts: about 10x
+      more rollout-steps/s for PCC batches, but slower for one rollout and slower to
+      compile. Same results to rounding.
 
     **Returns:** a `Trajectory` of `t1 / (dt save_every) + 1` samples, starting at t0.
     A non-finite state or a section length <= 0 stops the rollout: `status` says
@@ -187,7 +205,7 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     t0 = jnp.asarray(t0, dtype)
     if inputs is not None and not callable(inputs) and not isinstance(inputs, InputTable):
         inputs = as_input_function(inputs, n_joints, dt, dtype, t0)
-    static = dict(dt=dt, t1=t1, save_every=int(save_every), solver=solver)
+    static = dict(dt=dt, t1=t1, save_every=int(save_every), solver=solver, batched=bool(batched))
     arrays = (params, q0, qd0, t0)
     if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((arrays, inputs))):
         return _rollout(model, *arrays, inputs, **static)
@@ -197,8 +215,9 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     return _rollout_jit_static_inputs(model, *arrays, inputs, **static)
 
 
-def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver):
-    """The scan behind `simulate` (arguments already checked)."""
+def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver, batched=False):
+    """The scan behind `simulate` (arguments already checked). `batched`: carry the
+    state as a list of scalars (see `simulate`)."""
     solver_step = SOLVERS[solver]
     _, n_saves = _step_count(dt, t1, save_every)
     dtype = q0.dtype
@@ -214,24 +233,26 @@ def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver):
         y, code, fail_step = carry
         t = t0 + k.astype(dtype) * dt_
         y_new = solver_step(model, params, y, t, dt_, tau_fn)
+        packed = _packed(y_new)
         new_code = jnp.where(
-            ~jnp.all(jnp.abs(y_new) <= DIVERGENCE_BOUND),  # also catches NaN and inf
+            ~jnp.all(jnp.abs(packed) <= DIVERGENCE_BOUND),  # also catches NaN and inf
             NONFINITE,
-            jnp.where(jnp.any(y_new[: model.n_sections] <= 0), NONPOSITIVE_LENGTH, OK),
+            jnp.where(jnp.any(packed[: model.n_sections] <= 0), NONPOSITIVE_LENGTH, OK),
         )
         failed_now = (code == OK) & (new_code != OK)
         code = jnp.where(code == OK, new_code, code)
         fail_step = jnp.where(failed_now, k, fail_step)
-        y_new = jnp.where(code == OK, y_new, jnp.nan)
+        y_new = jax.tree_util.tree_map(lambda v: jnp.where(code == OK, v, jnp.nan), y_new)
         return (y_new, code, fail_step), None
 
     def save_interval(carry, i):
         ks = i * save_every + jnp.arange(save_every, dtype=jnp.int32)
         carry, _ = jax.lax.scan(step, carry, ks)
-        return carry, carry[0]
+        return carry, _packed(carry[0])
 
     y0 = jnp.concatenate([q0, qd0])
-    init = (y0, jnp.asarray(OK, jnp.int32), jnp.asarray(-1, jnp.int32))
+    y_init = [y0[j] for j in range(2 * n_joints)] if batched else y0
+    init = (y_init, jnp.asarray(OK, jnp.int32), jnp.asarray(-1, jnp.int32))
     (_, code, fail_step), ys = jax.lax.scan(save_interval, init, jnp.arange(n_saves, dtype=jnp.int32))
     ys = jnp.concatenate([y0[None], ys])
     t = t0 + jnp.arange(n_saves + 1, dtype=dtype) * (dt_ * save_every)
@@ -241,7 +262,12 @@ def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver):
     return Trajectory(t=t, q=q, qd=qd, tau=tau, status=Status(code, fail_step, fail_time))
 
 
-_STATIC = ("model", "dt", "t1", "save_every", "solver")
+def _packed(y):
+    """The state as one array `(4N,)`."""
+    return jnp.stack(y) if isinstance(y, list) else y
+
+
+_STATIC = ("model", "dt", "t1", "save_every", "solver", "batched")
 _rollout_jit = jax.jit(_rollout, static_argnames=_STATIC)
 # Plain Python callables (signals, functions) are hashable: they key the cache themselves.
 _rollout_jit_static_inputs = jax.jit(_rollout, static_argnames=(*_STATIC, "inputs"))

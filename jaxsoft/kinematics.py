@@ -64,10 +64,10 @@ def _horner(coefficients, u, u2):
 _SERIES = {size: [_series_coefficients(k, order) for k in range(3)] for size, order in _ORDER.items()}
 
 
-def arc_functions(u):
-    """`cos u`, `sin u`, and c, c', c'' (real, imaginary parts) at `u`, any shape."""
+def _arc_values(u, store=lambda x: x):
+    """cos, sin and the six parts of c, c', c'' at `u`; `store` wraps cos and sin."""
     small = jnp.abs(u) < 1.0
-    cos, sin = jnp.cos(u), jnp.sin(u)
+    cos, sin = store(jnp.cos(u)), store(jnp.sin(u))
     r = 1.0 / jnp.where(small, 1.0, u)
     r2 = r * r
     r3 = r2 * r
@@ -83,8 +83,26 @@ def arc_functions(u):
     u2 = u * u
     coefficients = _SERIES[jnp.dtype(u.dtype).itemsize]
     series = [_horner(part, u, u2) for derivative in coefficients for part in derivative]
-    values = jnp.stack([jnp.where(small, s, e) for s, e in zip(series, exact)])
+    return cos, sin, [jnp.where(small, s, e) for s, e in zip(series, exact)]
+
+
+def arc_functions(u):
+    """`cos u`, `sin u`, and c, c', c'' (real, imaginary parts) at `u`, any shape."""
+    cos, sin, values = _arc_values(u)
     # Dividing by a runtime 1 (u * 0 is not folded for floats) makes XLA store these
     # values once: otherwise it re-evaluates both branches inside every consumer.
-    values = values / (u * 0.0 + 1.0)[None]
+    values = jnp.stack(values) / (u * 0.0 + 1.0)[None]
     return ArcFunctions(cos, sin, *values)
+
+
+def stored(values, like):
+    """`values` divided by a runtime 1 shaped like `like`: XLA then computes each once and
+    stores it, instead of re-evaluating it inside every consumer (see `arc_functions`)."""
+    one = like * 0.0 + 1.0
+    return [v / one for v in values]
+
+
+def arc_function_parts(u):
+    """`arc_functions` as separate arrays of `u`'s shape (no stacking): for scalar programs."""
+    cos, sin, values = _arc_values(u, store=lambda x: stored([x], u)[0])
+    return ArcFunctions(cos, sin, *stored(values, u))

@@ -5,6 +5,7 @@ separate kernel, which dominates a 6 x 6 solve. For a 2N x 2N symmetric
 positive-definite matrix with N <= 3 we solve by block elimination on its N x N
 blocks, each inverted by its adjugate: only multiplies, adds and two divisions,
 which XLA fuses into a few kernels. Larger systems use a Cholesky solve.
+`solve_spd_unrolled` is an LDL^T solve on lists of scalars, for scalar programs.
 """
 
 import jax.numpy as jnp
@@ -51,3 +52,39 @@ def solve_spd(M, rhs):
     x2 = _matmul(small_inverse(S), h - _matmul(B.T, y_f))
     x1 = y_f - _matmul(Y, x2)
     return jnp.concatenate([x1[:, 0], x2[:, 0]])
+
+
+def solve_spd_unrolled(M, rhs):
+    """Solve `M x = rhs` by an unrolled LDL^T factorisation (no pivoting: M is SPD).
+
+    **Arguments:** `M` nested lists `(n, n)` and `rhs` a list `(n,)` of scalars of one
+    batch shape. **Returns:** the list `x`.
+    """
+    n = len(rhs)
+    L = [[None] * n for _ in range(n)]  # unit lower triangle
+    LD = [[None] * n for _ in range(n)]  # L D
+    D_inv = [None] * n
+    for j in range(n):
+        Dj = M[j][j]
+        for k in range(j):
+            Dj = Dj - LD[j][k] * L[j][k]
+        D_inv[j] = 1.0 / Dj
+        for i in range(j + 1, n):
+            v = M[i][j]
+            for k in range(j):
+                v = v - LD[i][k] * L[j][k]
+            LD[i][j] = v
+            L[i][j] = v * D_inv[j]
+    y = []
+    for i in range(n):
+        v = rhs[i]
+        for k in range(i):
+            v = v - L[i][k] * y[k]
+        y.append(v)
+    x = [None] * n
+    for i in reversed(range(n)):
+        v = y[i] * D_inv[i]
+        for k in range(i + 1, n):
+            v = v - L[k][i] * x[k]
+        x[i] = v
+    return x

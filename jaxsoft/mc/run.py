@@ -20,8 +20,9 @@ from jaxsoft.mc.stats import Accumulator, histogram_edges, quantiles_from_histog
 from jaxsoft.params import _FIELDS
 
 # Host memory per unit of `batch_size` samples that the automatic batch size aims for.
-_UNIT_BYTES = 64 * 2**20
-_MAX_BATCH = {"cpu": 256}
+_UNIT_BYTES = 256 * 2**20
+# On CPU the batched rollout vectorises across the batch: throughput grows up to ~1-4k.
+_MAX_BATCH = {"cpu": 2048}
 _MAX_BATCH_ACCELERATOR = 8192
 _MAX_FAILED_LISTED = 20
 # Samples whose range sets the histogram edges.
@@ -211,7 +212,7 @@ def montecarlo(
     - `dt`, `t1`, `save_every`: as for `simulate`; statistics are per saved time.
     - `seed`: sample i is drawn from `fold_in(key(seed), i)`.
     - `batch_size`: rollouts per device per call, the compiled shape (default: from
-      memory, at most 256 on CPU); `chunk_size`: samples per checkpoint, a multiple of
+      memory, at most 2048 on CPU); `chunk_size`: samples per checkpoint, a multiple of
       `batch_size` (default: one call over every local device). Statistics are bitwise
       the same for any chunk size, device count and process count at a given batch size.
     - `quantiles`, `n_bins`: levels to estimate and histogram bins per time and channel.
@@ -255,7 +256,7 @@ def montecarlo(
         params, q_init, qd_init, sample_inputs = draw_sample(
             key, index, base_params, dists, q0, qd0, q0_dist, qd0_dist, input_fn, dtype
         )
-        traj = simulate(model, params, q_init, qd_init, sample_inputs, dt=dt, t1=t1, save_every=save_every)
+        traj = simulate(model, params, q_init, qd_init, sample_inputs, dt=dt, t1=t1, save_every=save_every, batched=True)
         tip = jax.vmap(lambda q: model.backbone(q, 1.0))(traj.q)
         result = {
             "q": traj.q,

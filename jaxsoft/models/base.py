@@ -122,6 +122,25 @@ class ContinuumModel:
         M, N = self.dynamics_terms(params, q, qd)
         return linalg.solve_spd(M, tau - N)
 
+    def acceleration_parts(self, params, q, qd, tau):
+        """`acceleration` with `q`, `qd`, `tau` given as lists of 2N scalars (one batch
+        shape), returning a list: the layout of a batched integrator (`simulate(...,
+        batched=True)`), in which XLA vectorises every operation across the batch. Models
+        with a scalar-program form (PCC) override it; this default stacks and splits."""
+        self.check_parts(params, q, qd, tau)
+        qdd = self.acceleration(params, jnp.stack(q), jnp.stack(qd), jnp.stack(tau))
+        return [qdd[j] for j in range(len(q))]
+
+    def check_parts(self, params, *part_lists):
+        """Raise `ValueError` unless each list holds 2N scalars (see `check_params`)."""
+        self.check_params(params)
+        for parts in part_lists:
+            if len(parts) != 2 * self.n_sections or len({jnp.shape(x) for x in parts}) > 1:
+                raise ValueError(
+                    f"{type(self).__name__}(n_sections={self.n_sections}) expects lists of "
+                    f"{2 * self.n_sections} scalars of one shape, got {len(parts)} of shapes {[jnp.shape(x) for x in parts]}"
+                )
+
     def node_mass_gradient(self, params, q):
         """`d mu / dq`, or None where node masses do not depend on q."""
         return None

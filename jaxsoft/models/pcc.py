@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 
-from jaxsoft.models.base import ContinuumModel, EnergyTerms
-from jaxsoft.models.pcc_dynamics import inertia_and_forces
+from jaxsoft.kinematics import stored
+from jaxsoft.linalg import solve_spd_unrolled
+from jaxsoft.models.base import ContinuumModel, EnergyTerms, gauss_legendre_unit
+from jaxsoft.models.pcc_dynamics import inertia_and_forces, section_terms
 from jaxsoft.safe import sinc, sinc3, versinc
 
 
@@ -90,6 +93,15 @@ class PCC(ContinuumModel):
         extension = 0.5 * jnp.sum(params.ke * (d - params.rest_length) ** 2)
         return EnergyTerms(gravity, bending, extension)
 
+    def _elastic_parts(self, params, q):
+        """`B + E` as a list of 2N scalars, `q` a list of 2N scalars."""
+        n = self.n_sections
+        d, kappa = q[:n], q[n:]
+        kb, ke, rest = params.kb, params.ke, params.rest_length
+        return [0.5 * kb[i] * kappa[i] ** 2 + ke[i] * (d[i] - rest[i]) for i in range(n)] + [
+            kb[i] * kappa[i] * d[i] for i in range(n)
+        ]
+
     def elastic_forces(self, params, q):
         """`(B, E)`: closed-form gradients of the bending and extension energies."""
         d, kappa = self.split(q)
@@ -101,10 +113,32 @@ class PCC(ContinuumModel):
         """`G = g sum_n mu_n dz_n/dq`: the quadrature of the closed-form gradient."""
         return params.gravity * jnp.einsum("n,ni->i", mu, J[:, 1, :])
 
+    def _inertia_and_forces(self, params, q, qd, unroll):
+        """`inertia_and_forces` on lists of 2N scalars; `unroll` as in `section_terms`."""
+        n = self.n_sections
+        lam, w = gauss_legendre_unit(self.n_nodes)
+        d, kappa, dd, dkappa = q[:n], q[n:], qd[:n], qd[n:]
+        if unroll:
+            terms = [section_terms(d[i], kappa[i], dd[i], dkappa[i], lam, w, True) for i in range(n)]
+        else:  # every section at once, along a section axis
+            stacked = section_terms(*(jnp.stack(x) for x in (d, kappa, dd, dkappa)), lam, w, False)
+            terms = [jax.tree_util.tree_map(lambda x: x[i], stacked) for i in range(n)]
+        mass = [params.mass[i] for i in range(n)]
+        return inertia_and_forces(d, kappa, dd, dkappa, terms, mass, params.gravity)
+
     def dynamics_terms(self, params, q, qd):
         """`(M, N)` with `M qdd + N = tau`, from closed-form per-section moments."""
         self.check_params(params, q, qd)
-        lam, w = self.quadrature(q.dtype)
-        M, inertial_and_gravity = inertia_and_forces(q, qd, lam, w, params.mass, params.gravity)
+        n2 = 2 * self.n_sections
+        M, force = self._inertia_and_forces(params, [q[i] for i in range(n2)], [qd[i] for i in range(n2)], False)
         B, E = self.elastic_forces(params, q)
-        return M, inertial_and_gravity + B + E + params.damping * qd
+        return jnp.stack([jnp.stack(row) for row in M]), jnp.stack(force) + B + E + params.damping * qd
+
+    def acceleration_parts(self, params, q, qd, tau):
+        """`acceleration` as a scalar program: lists of 2N scalars in, a list out (see
+        `ContinuumModel.acceleration_parts`)."""
+        self.check_parts(params, q, qd, tau)
+        M, force = self._inertia_and_forces(params, q, qd, True)
+        elastic = self._elastic_parts(params, q)
+        rhs = [tau[j] - force[j] - elastic[j] - params.damping[j] * qd[j] for j in range(len(q))]
+        return stored(solve_spd_unrolled(M, rhs), q[0])

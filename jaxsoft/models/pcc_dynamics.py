@@ -1,209 +1,256 @@
 """Closed-form inertia and inertial forces of the PCC arm, from per-section moments.
 
-Complex notation (x + i z), real inner product `<a, b> = Re(conj(a) b)`. Section i
-starts at `P_{i-1}` with tangent `R_i = exp(i theta_{i-1})`; its point at label lambda
-is `p = P_{i-1} + R_i g(kappa_i, l)`, `l = lambda d_i`, `g = l c(kappa l)`
-(`jaxsoft.kinematics`). Its Jacobian columns are
+Complex notation (x + i z), `<a, b> = Re(conj(a) b)`, `<i a, b> = Im(conj(a) b)`.
+Section i (length d, curvature kappa, bend theta = kappa d) starts at `P` with tangent
+`R = exp(i theta_{i-1})`; at label lambda and `u = lambda theta` its point is
+`p = P + R g`, with the local position `g = d lambda c(u)` (`jaxsoft.kinematics`) and
+own Jacobian columns `R e`, `R h`: `e = lambda E`, `h = d^2 lambda^2 c'(u)`, `E = exp(iu)`.
+An upstream joint j moves it by `U_j + i beta_j (p - P_j)` (U = R_{j+1}, beta = kappa_j
+for d_j; U = R_j d_j^2 c'(theta_j), beta = d_j for kappa_j). Its acceleration at qdd = 0
+is `P'' + R a`, with (omega, alpha: angular rate and qdd-free angular acceleration of
+the section start)
 
-    own section:      dp/dd_i = lambda R_i exp(iu) =: o_d,      dp/dkappa_i = R_i l^2 c'(u) =: o_k
-    upstream (j < i): dp/dq_j = U_j + i beta_j (p - P_j),
-                      U = R_{j+1}, beta = kappa_j for d_j;  U = R_j d_j^2 c'(x_j), beta = d_j for kappa_j,
+    a = (i alpha - omega^2) g + 2 i omega (dkappa h + dd e) + dkappa^2 f + i c2 lambda e,
+    f = d^3 lambda^3 c''(u),   c2 = (2 d dkappa + kappa dd) dd.
 
-and, at qdd = 0, `p'' = P''_{i-1} + R_i [(i alpha - omega^2) g + 2 i omega g' + g'']`
-(omega, alpha: angular rate and qdd-free angular acceleration of the section start).
+So `M = sum mu J^T J` and the force `sum mu J^T (p'' + i g)` need only quadrature sums
+over c, c', c'', E at the nodes, each a power of d times a function of theta alone:
+23 sums per section, independent of the other sections; rotation leaves inner products
+unchanged, and the section frame (R, P, P'') enters once per section. Then an O(N^2)
+assembly and an unrolled LDL^T solve; no autodiff and no per-node Jacobian.
 
-Because the upstream columns are affine in p, `M = sum mu J^T J` and the force
-`sum mu J^T (p'' + i g)` need only per-section moments of the node features
-`[1, p, o_d, o_k, p'' + i g]`: 31 sums over each section's nodes (one reduction),
-then an O(N^2) assembly. No autodiff, no per-node Jacobian matrix, few XLA ops.
+Two layouts of the same program:
+- `unroll=False` (one state): the node sums are reductions over a node axis, few XLA ops;
+- `unroll=True` (batches): every intermediate is one number per state (loops over
+  sections, nodes and matrix entries unrolled in Python), so under `jax.vmap` every
+  operation is elementwise over the batch and XLA vectorises across rollouts. A
+  `(batch, N, K)` layout instead puts tiny axes innermost.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.kinematics import arc_functions
+from jaxsoft.kinematics import arc_function_parts, arc_functions
 
 
 def _mul(a, b):
     return a[0] * b[0] - a[1] * b[1], a[0] * b[1] + a[1] * b[0]
 
 
-def _add(a, b):
-    return a[0] + b[0], a[1] + b[1]
-
-
-def _sub(a, b):
-    return a[0] - b[0], a[1] - b[1]
+def _add(*zs):
+    return sum(z[0] for z in zs), sum(z[1] for z in zs)
 
 
 def _scale(s, a):
     return s * a[0], s * a[1]
 
 
-def _times_i(a):
+def _i(a):
     return -a[1], a[0]
 
 
 def _dot(a, b):
-    """`<a, b>` for complex numbers stored as (re, im)."""
+    """`<a, b> = Re(conj(a) b)`."""
     return a[0] * b[0] + a[1] * b[1]
 
 
-def _take(a, index):
-    return a[0][index], a[1][index]
+def _cross(a, b):
+    """`<i a, b> = Im(conj(a) b)`."""
+    return a[0] * b[1] - a[1] * b[0]
 
 
-# Node feature layout in the per-section Gram matrix.
-_ONE, _P, _OD, _OK, _A = 0, 1, 3, 5, 7
+# (name, lambda power, product): the per-node sums, weights w lambda^power.
+_SUMS = (
+    ("c", 1, lambda n: n["c"]),
+    ("E", 1, lambda n: n["E"]),
+    ("dc", 2, lambda n: n["dc"]),
+    ("ddc", 3, lambda n: n["ddc"]),
+    ("E2", 2, lambda n: n["E"]),
+)
+_MOMENTS = (
+    ("gg", 2, lambda n: _dot(n["c"], n["c"])),
+    ("ig_e", 2, lambda n: _cross(n["c"], n["E"])),
+    ("ig_h", 3, lambda n: _cross(n["c"], n["dc"])),
+    ("e_h", 3, lambda n: _dot(n["E"], n["dc"])),
+    ("hh", 4, lambda n: _dot(n["dc"], n["dc"])),
+    ("g_h", 3, lambda n: _dot(n["c"], n["dc"])),
+    ("g_e", 2, lambda n: _dot(n["c"], n["E"])),
+    ("ig_f", 4, lambda n: _cross(n["c"], n["ddc"])),
+    ("g_l", 3, lambda n: _dot(n["c"], n["E"])),
+    ("ie_h", 3, lambda n: _cross(n["E"], n["dc"])),
+    ("e_f", 4, lambda n: _dot(n["E"], n["ddc"])),
+    ("h_f", 5, lambda n: _dot(n["dc"], n["ddc"])),
+    ("ie_h4", 4, lambda n: _cross(n["E"], n["dc"])),
+)
 
 
-def _moment_pairs():
-    """Feature pairs (a, b), a <= b, whose moments the assembly reads."""
-    pairs = [(_ONE, _ONE), (_ONE, _P), (_ONE, _P + 1)]
-    for k in (_OD, _OK, _A):
-        pairs += [(_ONE, k), (_ONE, k + 1), (_P, k + 1), (_P + 1, k)]  # sums, and <i p, z>
-    pairs += [(_P, _P), (_P + 1, _P + 1)]
-    for a in (_OD, _OK):
-        for b in (_OD, _OK, _A):
-            if a <= b:
-                pairs += [(a, b), (a + 1, b + 1)]
-    return pairs
+def _node_values(u, parts):
+    f = parts(u)
+    return {"E": (f.cos, f.sin), "c": (f.c_re, f.c_im), "dc": (f.dc_re, f.dc_im), "ddc": (f.ddc_re, f.ddc_im)}
 
 
-_MOMENT_PAIRS = _moment_pairs()
+def _section_sums(theta, lam, w, unroll):
+    """Quadrature sums at bend `theta` (any shape): dict name -> value (complex as pairs).
+
+    `unroll`: a Python loop over the nodes, every value of `theta`'s shape; otherwise a
+    node axis appended to `theta` and summed over."""
+    if not unroll:
+        along_nodes = lambda x: jnp.asarray(x, theta.dtype).reshape((1,) * theta.ndim + (-1,))  # noqa: E731
+        node = _node_values(theta[..., None] * along_nodes(lam), arc_functions)
+        weight = lambda power: along_nodes(w * lam**power)  # noqa: E731
+        out = {name: tuple(jnp.sum(weight(p) * x, -1) for x in v(node)) for name, p, v in _SUMS}
+        out.update({name: jnp.sum(weight(p) * v(node), -1) for name, p, v in _MOMENTS})
+        return out
+    # A scan over the nodes keeps the program (and its compile time) small.
+    names = [name for name, _, _ in _SUMS] + [name for name, _, _ in _MOMENTS]
+    powers = np.array([p for _, p, _ in _SUMS] + [p for _, p, _ in _MOMENTS])
+    weights = jnp.asarray(w[:, None] * lam[:, None] ** powers[None, :], theta.dtype)
+
+    def node(acc, xs):
+        l_k, w_k = xs
+        values = _node_values(theta * l_k, arc_function_parts)
+        terms = [value(values) for _, _, value in _SUMS] + [value(values) for _, _, value in _MOMENTS]
+        return [jax.tree_util.tree_map(lambda a, v: a + w_k[j] * v, acc[j], terms[j]) for j in range(len(terms))], None
+
+    zero = 0.0 * theta
+    init = [(zero, zero)] * len(_SUMS) + [zero] * len(_MOMENTS)
+    acc, _ = jax.lax.scan(node, init, (jnp.asarray(lam, theta.dtype), weights), unroll=2)
+    return dict(zip(names, acc))
 
 
-def _sums_below(x):
-    """`[sum_{i > c} x_i for c in 0..N-1]` as a list of scalars."""
-    out, acc = [], jnp.zeros_like(x[0])
-    for i in reversed(range(x.shape[0])):
-        out.append(acc)
-        acc = acc + x[i]
-    return out[::-1]
+def section_terms(d, kappa, dd, dkappa, lam, w, unroll):
+    """Per-section moments (unit mass, own frame) and end values; arguments any shape.
 
-
-def _pick(values, index):
-    """`values[index]` for a list of scalars and a static integer array (no gather)."""
-    index = np.asarray(index)
-    if index.ndim == 0:
-        return values[int(index)]
-    return jnp.stack([_pick(values, row) for row in index])
-
-
-def inertia_and_forces(q, qd, lam, w, mass, gravity):
-    """`M(q)` and `sum_n mu_n J_n^T (a_n + g e_z)` (Coriolis-centripetal plus gravity).
-
-    **Arguments:**
-    - `q`, `qd`: shape `(2N,)`; `lam`, `w`: quadrature labels and weights on [0, 1],
-      shape `(K,)`; `mass`: section masses `(N,)`, kg; `gravity`: m/s^2.
-
-    **Returns:** `M` shape `(2N, 2N)` (kg, kg m, kg m^2) and the force shape `(2N,)`.
+    **Returns:** dict of values of `d`'s shape: the sums `Sg, Oe, Oh, Sf, Sl` (complex),
+    the inner products (`gg`, `ig_e`, ...), and the section end's tangent `E_end`, point
+    `g_end`, `h_end = dg/dkappa`, `gd_end`, `gdd_end` (velocity, qdd-free acceleration).
     """
-    n = q.shape[-1] // 2
-    d, kappa = q[:n], q[n:]
-    dd, dkappa = qd[:n], qd[n:]
-    labels = jnp.concatenate([lam, jnp.ones((1,), lam.dtype)])  # nodes, then the section end
-    ell = d[:, None] * labels[None, :]
-    dell = dd[:, None] * labels[None, :]
-    f = arc_functions(kappa[:, None] * ell)
-    E = (f.cos, f.sin)
-    g = _scale(ell, (f.c_re, f.c_im))
-    ell2 = ell * ell
-    g_k = _scale(ell2, (f.dc_re, f.dc_im))
-    g_kk = _scale(ell2 * ell, (f.ddc_re, f.ddc_im))
-    dk = dkappa[:, None]
-    g_dot = _add(_scale(dk, g_k), _scale(dell, E))
-    g_ddot = _add(_scale(dk * dk, g_kk), _times_i(_scale((2.0 * ell * dk + kappa[:, None] * dell) * dell, E)))
+    s = _section_sums(kappa * d, lam, w, unroll)
+    d2 = d * d
+    d3 = d2 * d
+    end = (arc_function_parts if unroll else arc_functions)(kappa * d)
+    E_end = (end.cos, end.sin)
+    h_end = _scale(d2, (end.dc_re, end.dc_im))
+    c2 = (2.0 * d * dkappa + kappa * dd) * dd
+    return {
+        "Sg": _scale(d, s["c"]),
+        "Oe": s["E"],
+        "Oh": _scale(d2, s["dc"]),
+        "Sf": _scale(d3, s["ddc"]),
+        "Sl": s["E2"],
+        "gg": d2 * s["gg"],
+        "ig_e": d * s["ig_e"],
+        "ig_h": d3 * s["ig_h"],
+        "ee": float(np.sum(w * lam**2)) + 0.0 * d,  # sum w lambda^2 |E|^2
+        "e_h": d2 * s["e_h"],
+        "hh": d2 * d2 * s["hh"],
+        "g_h": d3 * s["g_h"],
+        "g_e": d * s["g_e"],
+        "ig_f": d2 * d2 * s["ig_f"],
+        "g_l": d * s["g_l"],
+        "ie_h": d2 * s["ie_h"],
+        "e_f": d3 * s["e_f"],
+        "h_f": d3 * d2 * s["h_f"],
+        "h_il": d2 * s["ie_h4"],
+        "c2": c2,
+        "E_end": E_end,
+        "g_end": _scale(d, (end.c_re, end.c_im)),
+        "h_end": h_end,
+        "gd_end": _add(_scale(dkappa, h_end), _scale(dd, E_end)),
+        "gdd_end": _add(_scale(dkappa * dkappa * d3, (end.ddc_re, end.ddc_im)), _i(_scale(c2, E_end))),
+    }
 
-    # Section-start frames by a loop over the (few) sections.
-    one, zero = jnp.ones_like(d[0]), jnp.zeros_like(d[0])
-    R, P, P_acc, omega, alpha = (one, zero), (zero, zero), (zero, zero), zero, zero
-    starts = []
+
+def inertia_and_forces(d, kappa, dd, dkappa, terms, mass, gravity):
+    """`M(q)` as nested lists `(2N, 2N)` and the inertial-plus-gravity force, a list `(2N,)`.
+
+    **Arguments:** `d`, `kappa`, `dd`, `dkappa`: sequences of N scalars (any common batch
+    shape); `terms`: `section_terms` of each section (a sequence of N dicts); `mass`: N
+    scalars, kg; `gravity`: scalar, m/s^2.
+    """
+    n = len(d)
+    zero = 0.0 * d[0]
+    one = zero + 1.0
+    R, P, Pacc, omega, alpha = (one, zero), (zero, zero), (zero, gravity + zero), zero, zero
+    sec = []
     for i in range(n):
-        starts.append((R, P, P_acc, omega, alpha))
-        end = lambda z: (z[0][i, -1], z[1][i, -1])  # noqa: E731
-        local = _add(_add(_mul((-omega * omega, alpha), end(g)), _times_i(_scale(2.0 * omega, end(g_dot)))), end(g_ddot))
-        P_acc = _add(P_acc, _mul(R, local))
-        P = _add(P, _mul(R, end(g)))
-        R = _mul(R, end(E))
+        t = terms[i]
+        m, c2 = mass[i], t["c2"]
+        rot = (-omega * omega, alpha)
+        Sa = _add(_mul(rot, t["Sg"]), _i(_scale(2.0 * omega, _add(_scale(dkappa[i], t["Oh"]), _scale(dd[i], t["Oe"])))),
+                  _scale(dkappa[i] * dkappa[i], t["Sf"]), _i(_scale(c2, t["Sl"])))  # fmt: skip
+        ig_a = (alpha * t["gg"] + 2.0 * omega * (dkappa[i] * t["g_h"] + dd[i] * t["g_e"])
+                + dkappa[i] * dkappa[i] * t["ig_f"] + c2 * t["g_l"])  # fmt: skip
+        e_a = -omega * omega * t["g_e"] + alpha * t["ig_e"] - 2.0 * omega * dkappa[i] * t["ie_h"] + dkappa[i] ** 2 * t["e_f"]
+        h_a = (-omega * omega * t["g_h"] + alpha * t["ig_h"] + 2.0 * omega * dd[i] * t["ie_h"]
+               + dkappa[i] ** 2 * t["h_f"] + c2 * t["h_il"])  # fmt: skip
+        RSg, ROe, ROh, RSa = _mul(R, t["Sg"]), _mul(R, t["Oe"]), _mul(R, t["Oh"]), _mul(R, Sa)
+        O = {"d": _scale(m, ROe), "k": _scale(m, ROh)}
+        g_end = t["g_end"]
+        sec.append(
+            {
+                "m": m,
+                "S": _scale(m, _add(P, RSg)),
+                "Q": m * (_dot(P, P) + 2.0 * _dot(P, RSg) + t["gg"]),
+                "O": O,
+                "T": {"d": m * (_cross(P, ROe) + t["ig_e"]), "k": m * (_cross(P, ROh) + t["ig_h"])},
+                "F": _scale(m, _add(Pacc, RSa)),
+                "H": m * (_cross(P, Pacc) + _cross(P, RSa) + _cross(RSg, Pacc) + ig_a),
+                "own": {("d", "d"): m * t["ee"], ("d", "k"): m * t["e_h"], ("k", "k"): m * t["hh"]},
+                "own_force": {"d": m * (_dot(ROe, Pacc) + e_a), "k": m * (_dot(ROh, Pacc) + h_a)},
+                "P_end": _add(P, _mul(R, g_end)),
+                "U": {"d": _mul(R, t["E_end"]), "k": _mul(R, t["h_end"])},
+                "beta": {"d": kappa[i], "k": d[i]},
+            }
+        )
+        local = _add(_mul(rot, g_end), _i(_scale(2.0 * omega, t["gd_end"])), t["gdd_end"])
+        Pacc = _add(Pacc, _mul(R, local))
+        P = _add(P, _mul(R, g_end))
+        R = _mul(R, t["E_end"])
         omega = omega + dkappa[i] * d[i] + kappa[i] * dd[i]
         alpha = alpha + 2.0 * dkappa[i] * dd[i]
-    column = lambda k, c: jnp.stack([s[k][c] for s in starts])[:, None]  # noqa: E731
-    R_s, P_s, Pacc_s = [(column(k, 0), column(k, 1)) for k in range(3)]
-    omega_s = jnp.stack([s[3] for s in starts])[:, None]
-    alpha_s = jnp.stack([s[4] for s in starts])[:, None]
 
-    # Node features (N, K): position, own-section Jacobian columns, acceleration + gravity.
-    nodes = lambda z: (z[0][:, :-1], z[1][:, :-1])  # noqa: E731
-    g_n = nodes(g)
-    p = _add(P_s, _mul(R_s, g_n))
-    o_d = _scale(lam[None, :], _mul(R_s, nodes(E)))
-    o_k = _mul(R_s, nodes(g_k))
-    inner = _add(_add(_mul((-omega_s * omega_s, alpha_s), g_n), _times_i(_scale(2.0 * omega_s, nodes(g_dot)))), nodes(g_ddot))
-    acc = _add(Pacc_s, _mul(R_s, inner))
-    mu = mass[:, None] * w[None, :]
-    feature = [jnp.ones_like(p[0]), *p, *o_d, *o_k, acc[0], acc[1] + gravity]
-    # The moments sum_k mu_k f_a f_b that the assembly below uses, in one reduction.
-    pairs = sorted(set(_MOMENT_PAIRS))
-    index = {pair: k for k, pair in enumerate(pairs)}
-    products = jnp.stack([feature[a] * feature[b] for a, b in pairs], axis=1)  # (N, n_pairs, K)
-    moments = jnp.sum(products * mu[:, None, :], axis=-1)
-    mom = lambda a, b: moments[:, index[(min(a, b), max(a, b))]]  # noqa: E731
-    cplx = lambda k: (mom(_ONE, k), mom(_ONE, k + 1))  # noqa: E731  sum mu z
-    inner_mom = lambda a, b: mom(a, b) + mom(a + 1, b + 1)  # noqa: E731  sum mu <z_a, z_b>
-    cross_mom = lambda a, b: mom(a, b + 1) - mom(a + 1, b)  # noqa: E731  sum mu <i z_a, z_b>
-    m_sec = mom(_ONE, _ONE)
-    S = cplx(_P)
-    Q = inner_mom(_P, _P)
-    O = {"d": cplx(_OD), "k": cplx(_OK)}
-    T = {"d": cross_mom(_P, _OD), "k": cross_mom(_P, _OK)}
-    F = cplx(_A)
-    H = cross_mom(_P, _A)
-    own = {(a, b): inner_mom(fa, fb) for a, fa in (("d", _OD), ("k", _OK)) for b, fb in (("d", _OD), ("k", _OK))}
-    own_force = {"d": inner_mom(_OD, _A), "k": inner_mom(_OK, _A)}
+    # Sums over the sections below c (c excluded), for c = 0..N-1.
+    below = [None] * n
+    acc = None
+    for i in reversed(range(n)):
+        below[i] = acc
+        s = sec[i]
+        part = {"m": s["m"], "S": s["S"], "Q": s["Q"], "F": s["F"], "H": s["H"]}
+        acc = part if acc is None else {
+            "m": acc["m"] + part["m"], "S": _add(acc["S"], part["S"]), "Q": acc["Q"] + part["Q"],
+            "F": _add(acc["F"], part["F"]), "H": acc["H"] + part["H"],
+        }  # fmt: skip
 
-    # Upstream Jacobian data per joint, joint order [d_1..d_N, kappa_1..kappa_N].
-    R_j = (R_s[0][:, 0], R_s[1][:, 0])
-    R_next = _mul(R_j, _take(E, (slice(None), -1)))
-    P_end = _add((P_s[0][:, 0], P_s[1][:, 0]), _mul(R_j, _take(g, (slice(None), -1))))
-    U = (jnp.concatenate([R_next[0], _mul(R_j, _take(g_k, (slice(None), -1)))[0]]),
-         jnp.concatenate([R_next[1], _mul(R_j, _take(g_k, (slice(None), -1)))[1]]))
-    beta = jnp.concatenate([kappa, d])
-    Pj = (jnp.concatenate([P_end[0], P_end[0]]), jnp.concatenate([P_end[1], P_end[1]]))
-    section = np.concatenate([np.arange(n), np.arange(n)])
-    kind = ["d"] * n + ["k"] * n
-
-    # Upstream-upstream: sums over the sections below both joints (static indices only:
-    # gathers would cost more than the arithmetic under vmap).
-    c = np.maximum(section[:, None], section[None, :])
-    mc, Qc = _pick(_sums_below(m_sec), c), _pick(_sums_below(Q), c)
-    Sc = (_pick(_sums_below(S[0]), c), _pick(_sums_below(S[1]), c))
-    Uj, Ul = ((U[0][:, None], U[1][:, None]), (U[0][None, :], U[1][None, :]))
-    Pjj, Pll = ((Pj[0][:, None], Pj[1][:, None]), (Pj[0][None, :], Pj[1][None, :]))
-    bj, bl = beta[:, None], beta[None, :]
-    M = (
-        mc * _dot(Uj, Ul)
-        + bl * _dot(Uj, _times_i(_sub(Sc, _scale(mc, Pll))))
-        + bj * _dot(_times_i(_sub(Sc, _scale(mc, Pjj))), Ul)
-        + bj * bl * (Qc - _dot(Sc, Pll) - _dot(Pjj, Sc) + mc * _dot(Pjj, Pll))
-    )
-
-    # Upstream joint j, own joint l of a lower section: <U_j, O_l> + beta_j (T_l - <i P_j, O_l>).
-    O_l = (jnp.concatenate([O["d"][0], O["k"][0]])[None, :], jnp.concatenate([O["d"][1], O["k"][1]])[None, :])
-    T_l = jnp.concatenate([T["d"], T["k"]])[None, :]
-    cross = _dot(Uj, O_l) + bj * (T_l - _dot(_times_i(Pjj), O_l))
-    upstream_of = jnp.asarray(section[:, None] < section[None, :], q.dtype)
-    same = jnp.asarray(section[:, None] == section[None, :], q.dtype)
-    own_block = jnp.stack(
-        [jnp.stack([own[(kind[j], kind[l])][int(section[j])] for l in range(2 * n)]) for j in range(2 * n)]
-    )
-    M = M + upstream_of * cross + (upstream_of * cross).T + same * own_block
-
-    # Force: sum over lower sections of <U_j, F_i> + beta_j (H_i - <i P_j, F_i>), plus own terms.
-    Fs = (_pick(_sums_below(F[0]), section), _pick(_sums_below(F[1]), section))
-    Hs = _pick(_sums_below(H), section)
-    force = _dot(U, Fs) + beta * (Hs - _dot(_times_i(Pj), Fs))
-    force = force + jnp.concatenate([own_force["d"], own_force["k"]])
+    joints = [(i, "d") for i in range(n)] + [(i, "k") for i in range(n)]
+    M = [[None] * (2 * n) for _ in range(2 * n)]
+    force = []
+    for a, (i, ka) in enumerate(joints):
+        Ua, ba, Pa = sec[i]["U"][ka], sec[i]["beta"][ka], sec[i]["P_end"]
+        for b in range(a, 2 * n):
+            j, kb = joints[b]
+            Ub, bb, Pb = sec[j]["U"][kb], sec[j]["beta"][kb], sec[j]["P_end"]
+            value = zero
+            lower = below[max(i, j)]
+            if lower is not None:
+                mc, Sc, Qc = lower["m"], lower["S"], lower["Q"]
+                value = (mc * _dot(Ua, Ub) + bb * _dot(Ua, _i(_add(Sc, _scale(-mc, Pb))))
+                         + ba * _cross(_add(Sc, _scale(-mc, Pa)), Ub)
+                         + ba * bb * (Qc - _dot(Sc, Pb) - _dot(Pa, Sc) + mc * _dot(Pa, Pb)))  # fmt: skip
+            if i != j:  # upstream joint (U, beta, P) and own column (O, T) of a lower section
+                (Uu, bu, Pu), (lo, kl) = ((Ua, ba, Pa), (j, kb)) if i < j else ((Ub, bb, Pb), (i, ka))
+                Ol, Tl = sec[lo]["O"][kl], sec[lo]["T"][kl]
+                value = value + _dot(Uu, Ol) + bu * (Tl - _cross(Pu, Ol))
+            else:
+                value = value + sec[i]["own"][tuple(sorted((ka, kb)))]
+            M[a][b] = M[b][a] = value
+        f = sec[i]["own_force"][ka]
+        lower = below[i]
+        if lower is not None:
+            Fs, Hs = lower["F"], lower["H"]
+            f = f + _dot(Ua, Fs) + ba * (Hs - _cross(Pa, Fs))
+        force.append(f)
     return M, force
