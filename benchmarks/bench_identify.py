@@ -47,6 +47,8 @@ def main(argv=None):
         "machine": platform.platform(),
         "cpus": os.cpu_count(),
         "jax": jax.__version__,
+        "date": time.strftime("%Y-%m-%d"),
+        "command": "python benchmarks/bench_identify.py " + " ".join(argv if argv is not None else sys.argv[1:]),
         "dtype": "float64",
         "log": "10 s at 1 kHz, 3 sections, 1 % noise",
         "free": list(FREE),
@@ -65,28 +67,20 @@ def main(argv=None):
         fixed = {"damping": np.asarray(TRUE.damping).tolist()}
         job = Path(tmp) / "job.toml"
         job.write_text(f"free = {json.dumps(list(FREE))}\n[fixed]\ndamping = {fixed['damping']}\n")
-        start = time.perf_counter()
-        cli = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "jaxsoft.cli",
-                "identify",
-                str(path),
-                "--config",
-                str(job),
-                "--out",
-                str(Path(tmp) / "out"),
-                "--no-plots",
-            ],
-            capture_output=True,
-            text=True,
-            check=False,
-        )
-        results["cli_wall_s"] = time.perf_counter() - start
-        if cli.returncode != 0:
-            raise SystemExit(f"jaxsoft identify failed:\n{cli.stderr}")
-        cli_metrics = json.loads((Path(tmp) / "out" / "metrics.json").read_text())
+        # Twice, with a fresh persistent compilation cache: cold (compiles everything),
+        # then warm (what a repeated `jaxsoft identify` costs).
+        env = dict(os.environ, JAXSOFT_CACHE_DIR=str(Path(tmp) / "xla_cache"))
+        for label in ("cli_wall_s", "cli_wall_warm_cache_s"):
+            start = time.perf_counter()
+            cli = subprocess.run(
+                [sys.executable, "-m", "jaxsoft.cli", "identify", str(path), "--config", str(job),
+                 "--out", str(Path(tmp) / label), "--no-plots"],
+                capture_output=True, text=True, check=False, env=env,
+            )  # fmt: skip
+            results[label] = time.perf_counter() - start
+            if cli.returncode != 0:
+                raise SystemExit(f"jaxsoft identify failed:\n{cli.stderr}")
+        cli_metrics = json.loads((Path(tmp) / "cli_wall_s" / "metrics.json").read_text())
         results["cli_iterations"] = cli_metrics["iterations"]
         results["cli_timings_s"] = cli_metrics["timings_s"]
         log = load_log(path)
@@ -119,6 +113,7 @@ def main(argv=None):
     print(
         f"{'jaxsoft identify (CLI, incl. compile)':<36}{results['cli_wall_s']:10.1f}   target {results['target_s']:.0f}"
     )
+    print(f"{'same, warm compilation cache':<36}{results['cli_wall_warm_cache_s']:10.1f}")
     print(f"{'equation error (first call)':<36}{results['initializer_first_s']:10.2f}")
     print(f"{'equation error (compiled)':<36}{results['initializer_s']:10.2f}")
     for name, entry in results["solvers"].items():

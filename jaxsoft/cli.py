@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
+from pathlib import Path
 
 # Subcommand name -> module in jaxsoft.commands defining `register(subparsers)`.
 COMMANDS = ("simulate", "identify", "montecarlo")
@@ -27,12 +29,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def use_compilation_cache():
+    """Keep XLA's compiled programs on disk between runs (JAX's persistent compilation
+    cache), in `$JAXSOFT_CACHE_DIR` or `~/.cache/jaxsoft/xla`; `JAXSOFT_CACHE_DIR=off`
+    disables it. A repeated `jaxsoft identify` or `montecarlo` then skips most of its
+    compilation (tens of seconds on a 2-core CPU)."""
+    folder = os.environ.get("JAXSOFT_CACHE_DIR", str(Path.home() / ".cache" / "jaxsoft" / "xla"))
+    if folder.lower() in ("off", "0", "none", ""):
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help()
         return 0
+    use_compilation_cache()
     try:
         return int(args.run(args) or 0)
     except (ValueError, FileNotFoundError, FileExistsError) as error:

@@ -54,14 +54,16 @@ def substeps(model, params, logs, omega_dt=0.5, n_probe=8):
     `omega_max` the fastest mode (`jaxsoft.integrate.fastest_mode`) over a few states
     of the logs. Returns `(n_sub, omega_max)`."""
     omega = 0.0
-    probe = jax.jit(lambda p, q: fastest_mode(model, p, q))
     for log in logs:
         for k in np.linspace(0, log.t.shape[0] - 1, n_probe).astype(int):
-            omega = max(omega, float(probe(params, jnp.asarray(log.q[k]))))
+            omega = max(omega, float(_fastest_mode(model, params, jnp.asarray(log.q[k]))))
     if not np.isfinite(omega):
         raise ValueError("the model's fastest mode is not finite at the logged states: check the parameters")
     dt = logs[0].dt
     return max(1, math.ceil(omega * dt / omega_dt)), omega
+
+
+_fastest_mode = jax.jit(fastest_mode, static_argnums=0)  # one compile per model and dtype
 
 
 def make_segments(logs, length, n_sub, noise_std, window_s=0.05, span=None):
@@ -102,8 +104,11 @@ def make_segments(logs, length, n_sub, noise_std, window_s=0.05, span=None):
     )
 
 
-def rollout(model, params, y0, tau_half, h, length, n_sub):
-    """Joint vectors `(length, 2N)` of one segment: RK4 from `y0` `(4N,)`."""
+def rollout(model, params, y0, tau_half, h, length, n_sub, batched=True):
+    """Joint vectors `(length, 2N)` of one segment: RK4 from `y0` `(4N,)`.
+
+    `batched` (under vmap, over segments and Jacobian columns): the state is carried as
+    a list of scalars, the layout of `simulate(..., batched=True)`."""
     n_joints = 2 * model.n_sections
 
     def substep(y, i):
@@ -117,9 +122,10 @@ def rollout(model, params, y0, tau_half, h, length, n_sub):
 
     def interval(y, k):
         y, _ = jax.lax.scan(substep, y, k * n_sub + jnp.arange(n_sub))
-        return y, y[:n_joints]
+        return y, jnp.stack(y[:n_joints]) if batched else y[:n_joints]
 
-    _, qs = jax.lax.scan(interval, y0, jnp.arange(length - 1))
+    init = [y0[j] for j in range(2 * n_joints)] if batched else y0
+    _, qs = jax.lax.scan(interval, init, jnp.arange(length - 1))
     return jnp.concatenate([y0[None, :n_joints], qs])
 
 
@@ -193,4 +199,4 @@ def simulate_log(model, params, log, n_sub, window_s=0.05):
 
 @functools.partial(jax.jit, static_argnums=(0, 5, 6))
 def _open_loop(model, params, y0, tau_half, h, length, n_sub):
-    return rollout(model, params, y0, tau_half, h, length, n_sub)
+    return rollout(model, params, y0, tau_half, h, length, n_sub, batched=False)
