@@ -1,0 +1,83 @@
+"""The batched (scalar-program) layout: `acceleration_parts` and `simulate(..., batched=True)`
+give the array layout's results to rounding, statuses and gradients included."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsoft import PCC, Paper2007, Params, simulate
+from jaxsoft.control import multisine, on_joint
+from jaxsoft.integrate import OK
+
+
+def random_state(rng, n):
+    q = jnp.asarray(np.r_[0.3 + 0.05 * rng.random(n), rng.normal(0.0, 3.0, n)])
+    return q, jnp.asarray(rng.normal(0.0, 1.0, 2 * n)), jnp.asarray(rng.normal(0.0, 1.0, 2 * n))
+
+
+@pytest.mark.parametrize("model", [PCC(1), PCC(2), PCC(3), PCC(5), Paper2007(3)], ids=repr)
+def test_acceleration_parts_matches_acceleration(model):
+    """Scalar program vs the array program, float64, curved and straight sections."""
+    n = model.n_sections
+    params = Params.soft_arm(n)
+    rng = np.random.default_rng(n)
+    for straight in (False, True):
+        q, qd, tau = random_state(rng, n)
+        if straight:
+            q = q.at[n:].set(0.0)
+        a = model.acceleration(params, q, qd, tau)
+        parts = model.acceleration_parts(params, list(q), list(qd), list(tau))
+        np.testing.assert_allclose(np.stack(parts), np.asarray(a), rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(a))))
+
+
+def test_acceleration_parts_rejects_wrong_sizes():
+    model, params = PCC(3), Params.soft_arm(3)
+    q = [jnp.asarray(0.3)] * 6
+    with pytest.raises(ValueError, match="lists of 6 scalars"):
+        model.acceleration_parts(params, q[:5], q, q)
+    with pytest.raises(ValueError, match="lists of 6 scalars"):
+        model.acceleration_parts(params, q, q[:-1] + [jnp.zeros(2)], q)
+
+
+def _batch(n, size):
+    params = Params.soft_arm(n)
+    q0 = jnp.concatenate([params.rest_length, jnp.linspace(0.5, 1.5, n)])
+    scale = jnp.linspace(0.5, 2.0, size)
+    return params, q0, scale
+
+
+def test_batched_simulate_matches_array_layout_with_statuses():
+    """vmap over stiffness scales, one of them unstable: same samples and same statuses."""
+    n, model = 2, PCC(2)
+    params, q0, scale = _batch(n, 4)
+    scale = scale.at[-1].set(1e5)  # far too stiff for dt: diverges
+    inputs = on_joint(multisine([0.05, 0.02], [1.0, 3.0]), 2 * n - 1, 2 * n)
+
+    def run(s, batched):
+        p = params.replace(kb=params.kb * s, ke=params.ke * s)
+        return simulate(model, p, q0, jnp.zeros(2 * n), inputs, dt=2e-3, t1=0.2, save_every=5, batched=batched)
+
+    array, scalar = (jax.jit(jax.vmap(lambda s, b=b: run(s, b)))(scale) for b in (False, True))
+    assert [int(c) for c in array.status.code[:-1]] == [OK] * 3 and int(array.status.code[-1]) != OK
+    np.testing.assert_array_equal(np.asarray(scalar.status.code), np.asarray(array.status.code))
+    np.testing.assert_array_equal(np.asarray(scalar.status.step), np.asarray(array.status.step))
+    np.testing.assert_allclose(np.asarray(scalar.q[:-1]), np.asarray(array.q[:-1]), rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(scalar.tau[:-1]), np.asarray(array.tau[:-1]), rtol=1e-11, atol=1e-12)
+
+
+def test_batched_simulate_gradient_matches_array_layout():
+    """Reverse mode through the vmapped batched rollout equals the array layout's."""
+    n, model = 1, PCC(1)
+    params, q0, scale = _batch(n, 3)
+
+    def loss(kb, batched):
+        def one(s):
+            traj = simulate(model, params.replace(kb=kb * s), q0, jnp.zeros(2 * n), dt=2e-3, t1=0.1, batched=batched)
+            return jnp.sum(traj.q[:, n:] ** 2)
+
+        return jnp.sum(jax.vmap(one)(scale))
+
+    grads = [jax.jit(jax.grad(lambda kb, b=b: loss(kb, b)))(params.kb) for b in (False, True)]
+    assert float(jnp.max(jnp.abs(grads[0]))) > 0
+    np.testing.assert_allclose(np.asarray(grads[1]), np.asarray(grads[0]), rtol=1e-10)
