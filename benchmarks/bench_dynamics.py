@@ -37,6 +37,9 @@ TARGETS_US = {"single_float64": 2.5, "vmap1024_per_state": 0.5}
 def _implementations(model):
     return {
         "closed form": model.acceleration,
+        "closed form, scalar program (batched layout)": lambda p, q, qd, tau: jnp.stack(
+            model.acceleration_parts(p, list(q), list(qd), list(tau))
+        ),
         "node autodiff": lambda p, q, qd, tau: ContinuumModel.acceleration(model, p, q, qd, tau),
         "Lagrangian autodiff": lambda p, q, qd, tau: acceleration_autodiff(model, p, q, qd, tau),
     }

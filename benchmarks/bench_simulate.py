@@ -37,6 +37,7 @@ from jaxsoft.control import multisine, on_joint
 TARGETS = {
     "single_steps_per_s": 1e5,
     "batch_rollout_steps_per_s": 1e6,
+    "batch_rollout_steps_per_s_batched_layout": 1e6,
     "grad_over_forward": 5.0,
     "compile_s": 5.0,
 }
@@ -201,19 +202,24 @@ def main():
     model32, params32, q032, qd032, inputs32 = setup(jnp.float32)
     q0_batch = jnp.tile(q032, (batch, 1)) * (1 + 0.01 * jax.random.normal(jax.random.PRNGKey(0), (batch, 6)))
 
-    def batched(qs):
+    def batched(qs, layout=False):
         return jax.vmap(
-            lambda q: simulate(model32, params32, q, qd032, inputs32, dt=dt, t1=t1, save_every=save_every).q[
-                -1
-            ]
+            lambda q: simulate(
+                model32, params32, q, qd032, inputs32, dt=dt, t1=t1, save_every=save_every, batched=layout
+            ).q[-1]
         )(qs)
 
-    compile_batch, run_batch = timed(batched, q0_batch.astype(jnp.float32), repeats=max(1, repeats - 2))
-    assert batched(q0_batch.astype(jnp.float32)).dtype == jnp.float32
-    row(
-        "batch_rollout_steps_per_s", batch * n_steps / run_batch, "rollout-steps/s", f"float32, batch {batch}"
-    )
-    row("batch_compile_s", compile_batch, "s")
+    q0_batch = q0_batch.astype(jnp.float32)
+    for layout, suffix in ((False, ""), (True, "_batched_layout")):
+        compile_batch, run_batch = timed(
+            lambda qs, layout=layout: batched(qs, layout), q0_batch, repeats=max(1, repeats - 2)
+        )
+        row(
+            f"batch_rollout_steps_per_s{suffix}", batch * n_steps / run_batch, "rollout-steps/s",
+            f"float32, batch {batch}, simulate(..., batched={layout})",
+        )  # fmt: skip
+        row(f"batch{suffix}_compile_s", compile_batch, "s")
+    assert batched(q0_batch).dtype == jnp.float32
 
     # Peak RSS of reverse mode through many steps (1-section arm, save_every 100).
     mem_steps = 20_000 if args.quick else 100_000

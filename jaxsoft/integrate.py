@@ -179,9 +179,9 @@ def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.
     - `batched`: set True when the call runs under `jax.vmap` (as `montecarlo` and
       `identify` do). The state is then carried as 4N separate numbers and the dynamics
       run as a scalar program (`ContinuumModel.acceleration_parts`), in which every
-      operation is elementwise over the batch and vectorised across rollouts: about 10x
-      more rollout-steps/s for PCC batches, but slower for one rollout and slower to
-      compile. Same results to rounding.
+      operation is elementwise over the batch and vectorised across rollouts: about 3x
+      more rollout-steps/s for a PCC batch of 1024 in float32 (`benchmarks/`), but
+      slower for one rollout and slower to compile. Same results to rounding.
 
     **Returns:** a `Trajectory` of `t1 / (dt save_every) + 1` samples, starting at t0.
     A non-finite state or a section length <= 0 stops the rollout: `status` says
