@@ -30,7 +30,11 @@ from pathlib import Path
 TARGET = 1_000_000  # rollout-steps/s on the 2-core CPU (issue 4)
 
 
-def child(n_samples, horizon, dt):
+def child(n_samples, horizon, dt, one_device=False):
+    if not one_device:  # as `jaxsoft montecarlo` does: one CPU device per core
+        from jaxsoft.xla_flags import use_one_cpu_device_per_core
+
+        use_one_cpu_device_per_core()
     import jax
 
     import jaxsoft as js
@@ -78,11 +82,12 @@ def main():
     parser.add_argument("--horizon", type=float, help="rollout duration, s (default 10)")
     parser.add_argument("--dt", type=float, default=1e-3)
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "montecarlo.json"))
+    parser.add_argument("--one-device", action="store_true", help="one CPU device (default: one per core)")
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     horizon = args.horizon or (0.02 if args.quick else 10.0)
     if args.child:
-        print(json.dumps(child(args.child, horizon, args.dt)))
+        print(json.dumps(child(args.child, horizon, args.dt, args.one_device)))
         return
     samples = args.samples or [1000, 10000, 100000]
     load_before = os.getloadavg()[0]  # other work on the machine slows every figure
@@ -97,7 +102,7 @@ def main():
             str(horizon),
             "--dt",
             str(args.dt),
-        ]
+        ] + (["--one-device"] if args.one_device else [])
         done = subprocess.run(command, check=False, capture_output=True, text=True)
         if done.returncode:
             sys.exit(f"child for {n} samples failed:\n{done.stderr[-3000:]}")
@@ -123,6 +128,9 @@ def main():
         "jax": jax.__version__,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, {platform.platform()}",
         "device": rows[0]["device"],
+        "n_devices": rows[0]["settings"]["n_devices"],
+        "date": time.strftime("%Y-%m-%d"),
+        "command": "python benchmarks/bench_montecarlo.py " + " ".join(sys.argv[1:]),
         "load_average_1min": [load_before, os.getloadavg()[0]],
         "rows": rows,
         "best_rollout_steps_per_s": best,

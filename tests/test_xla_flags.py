@@ -27,3 +27,28 @@ def test_default_leaves_xla_flags_alone():
 def test_opt_in_adds_the_small_loop_threshold_and_keeps_other_flags():
     flags = _flags_after_import(JAXSOFT_XLA_FLAGS="1", XLA_FLAGS="--xla_force_host_platform_device_count=2")
     assert "--xla_force_host_platform_device_count=2" in flags and OPTION in flags
+
+
+DEVICES = (
+    "import os, jax; from jaxsoft.xla_flags import use_one_cpu_device_per_core as split; "
+    "first = split(); import jax.numpy as jnp; jnp.zeros(1).block_until_ready(); "
+    "print(first, split(), len(jax.devices()), os.cpu_count())"
+)
+
+
+def _devices(**env):
+    environment = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXSOFT_XLA_FLAGS")}
+    environment.update(env, JAX_PLATFORMS="cpu")
+    result = subprocess.run([sys.executable, "-c", DEVICES], env=environment, capture_output=True, text=True, check=True)
+    return result.stdout.split()
+
+
+def test_one_cpu_device_per_core_before_the_backend_starts_only():
+    """One device per core on a fresh backend; a second call (backend started) changes nothing."""
+    first, second, n_devices, n_cores = _devices()
+    assert (first, second, n_devices) == (n_cores, "None", n_cores)
+
+
+def test_one_cpu_device_per_core_keeps_a_users_device_count():
+    first, _, n_devices, _ = _devices(XLA_FLAGS="--xla_force_host_platform_device_count=3")
+    assert (first, n_devices) == ("None", "3")

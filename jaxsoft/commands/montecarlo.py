@@ -53,6 +53,10 @@ class ProgressBar:
 def run(args) -> int:
     import jax
 
+    from jaxsoft.xla_flags import use_one_cpu_device_per_core
+
+    if not args.distributed:  # under jax.distributed each process keeps its own devices
+        use_one_cpu_device_per_core()
     if args.distributed:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(

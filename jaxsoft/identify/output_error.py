@@ -108,7 +108,8 @@ def rollout(model, params, y0, tau_half, h, length, n_sub, batched=True):
     """Joint vectors `(length, 2N)` of one segment: RK4 from `y0` `(4N,)`.
 
     `batched` (under vmap, over segments and Jacobian columns): the state is carried as
-    a list of scalars, the layout of `simulate(..., batched=True)`."""
+    a list of scalars, the layout of `simulate(..., batched=True)`. No reverse mode runs
+    through it, so the RK4 stages are a scan (faster to compile)."""
     n_joints = 2 * model.n_sections
 
     def substep(y, i):
@@ -118,7 +119,7 @@ def rollout(model, params, y0, tau_half, h, length, n_sub, batched=True):
             u = 2.0 * t / h
             return jnp.where(u <= 1.0, ta + u * (tm - ta), tm + (u - 1.0) * (tb - tm))
 
-        return rk4_step(model, params, y, 0.0, h, tau_fn), None
+        return rk4_step(model, params, y, 0.0, h, tau_fn, scan_stages=True), None
 
     def interval(y, k):
         y, _ = jax.lax.scan(substep, y, k * n_sub + jnp.arange(n_sub))
