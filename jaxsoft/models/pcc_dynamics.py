@@ -21,10 +21,11 @@ assembly and an unrolled LDL^T solve; no autodiff and no per-node Jacobian.
 
 Two layouts of the same program:
 - `unroll=False` (one state): the node sums are reductions over a node axis, few XLA ops;
-- `unroll=True` (batches): every intermediate is one number per state (loops over
-  sections, nodes and matrix entries unrolled in Python), so under `jax.vmap` every
-  operation is elementwise over the batch and XLA vectorises across rollouts. A
-  `(batch, N, K)` layout instead puts tiny axes innermost.
+- `unroll=True` (batches): every intermediate is one number per state (sections and
+  matrix entries unrolled in Python, the nodes a `lax.scan` unrolled by 2: a third of
+  the compile time of a full unroll, and faster), so under `jax.vmap` every operation
+  is elementwise over the batch and XLA vectorises across rollouts. A `(batch, N, K)`
+  layout instead puts tiny axes innermost (measured 2-3x slower).
 """
 
 from __future__ import annotations
@@ -95,8 +96,8 @@ def _node_values(u, parts):
 def _section_sums(theta, lam, w, unroll):
     """Quadrature sums at bend `theta` (any shape): dict name -> value (complex as pairs).
 
-    `unroll`: a Python loop over the nodes, every value of `theta`'s shape; otherwise a
-    node axis appended to `theta` and summed over."""
+    `unroll`: every value of `theta`'s shape (a scan over the nodes); otherwise a node
+    axis appended to `theta` and summed over."""
     if not unroll:
         along_nodes = lambda x: jnp.asarray(x, theta.dtype).reshape((1,) * theta.ndim + (-1,))  # noqa: E731
         node = _node_values(theta[..., None] * along_nodes(lam), arc_functions)
@@ -104,7 +105,6 @@ def _section_sums(theta, lam, w, unroll):
         out = {name: tuple(jnp.sum(weight(p) * x, -1) for x in v(node)) for name, p, v in _SUMS}
         out.update({name: jnp.sum(weight(p) * v(node), -1) for name, p, v in _MOMENTS})
         return out
-    # A scan over the nodes keeps the program (and its compile time) small.
     names = [name for name, _, _ in _SUMS] + [name for name, _, _ in _MOMENTS]
     powers = np.array([p for _, p, _ in _SUMS] + [p for _, p, _ in _MOMENTS])
     weights = jnp.asarray(w[:, None] * lam[:, None] ** powers[None, :], theta.dtype)
