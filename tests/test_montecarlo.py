@@ -17,7 +17,7 @@ from jaxsoft import mc
 from jaxsoft.control import ComputedTorque
 from jaxsoft.mc import storage
 from jaxsoft.mc.sampling import draw_sample, normalize_inputs, normalize_param_dists
-from jaxsoft.mc.stats import Moments, Tree, bin_counts, histogram_edges, quantiles_from_histogram
+from jaxsoft.mc.stats import BLOCK, Accumulator, Moments, Tree, bin_counts, histogram_edges, quantiles_from_histogram
 
 
 def _random_pull(key, params):
@@ -233,6 +233,28 @@ def test_tree_merge_is_exact_and_split_invariant():
     split = merged.total((4, 3))
     np.testing.assert_array_equal(split.mean, total.mean)
     np.testing.assert_array_equal(split.m2, total.m2)
+
+
+def test_accumulator_reduces_a_large_unit_in_blocks_exactly():
+    """A float32 unit of 2.5 blocks with failed samples in it: moments, extrema, histogram
+    and failure list as NumPy computes them over the successful samples in float64."""
+    rng = np.random.default_rng(1)
+    b = 2 * BLOCK + BLOCK // 2
+    x = rng.normal(1.0, 3.0, size=(b, 5, 2)).astype(np.float32)
+    code = np.where(rng.random(b) < 0.1, 1, 0)
+    lo, hi = np.full((5, 2), -8.0), np.full((5, 2), 10.0)
+    acc = Accumulator(lo, hi, 16, 3, n_listed=b)
+    acc.add(0, np.arange(b), x, code)
+    good = x[code == 0].astype(np.float64)
+    total = acc.tree.total((5, 2))
+    assert total.n == good.shape[0]
+    np.testing.assert_allclose(total.mean, good.mean(axis=0), rtol=1e-13)
+    np.testing.assert_allclose(total.m2, ((good - good.mean(axis=0)) ** 2).sum(axis=0), rtol=1e-11)
+    np.testing.assert_array_equal(acc.vmin, good.min(axis=0))
+    np.testing.assert_array_equal(acc.vmax, good.max(axis=0))
+    np.testing.assert_array_equal(acc.counts, bin_counts(good, lo, hi, 16))
+    np.testing.assert_array_equal(acc.failed, np.flatnonzero(code))
+    assert list(acc.codes) == [int(np.sum(code == 0)), int(np.sum(code == 1)), 0]
 
 
 def test_histogram_quantiles_within_one_bin_of_the_sample_quantile():

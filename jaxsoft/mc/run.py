@@ -149,8 +149,9 @@ def _describe(value):
 
 
 def _auto_batch(n_samples, n_saves, n_channels, n_joints, itemsize, platform):
-    # Device: q, qd, tau and the state per saved sample; host: float64 copy and temporaries.
-    per_sample = n_saves * (4 * n_joints * itemsize + 3 * n_channels * 8)
+    # Device: q, qd, tau and the state per saved sample; host: the outputs and their channels
+    # (float64 temporaries come in blocks of a fixed size, `stats.BLOCK`).
+    per_sample = n_saves * (4 * n_joints * itemsize + 2 * n_channels * itemsize)
     cap = _MAX_BATCH.get(platform, _MAX_BATCH_ACCELERATOR)
     return int(max(1, min(cap, _UNIT_BYTES // per_sample, n_samples)))
 
@@ -302,7 +303,7 @@ def montecarlo(
         return jax.tree_util.tree_map(np.asarray, call(indices))
 
     def channels_of(outputs, rows):
-        return np.concatenate([outputs["q"][rows], outputs["tip"][rows]], axis=-1).astype(np.float64)
+        return np.concatenate([outputs["q"][rows], outputs["tip"][rows]], axis=-1)
 
     fingerprint = {
         "n_samples": n_samples, "seed": int(seed), "dt": float(dt), "t1": float(t1), "save_every": int(save_every),
@@ -344,7 +345,7 @@ def montecarlo(
         for call_first in range(0, math.ceil(n_pilot / batch_size), n_devices):
             outputs = run_units(call_first)
             rows = slice(0, min(per_call, n_pilot - call_first * batch_size))
-            pilot.append(channels_of(outputs, rows)[outputs["code"][rows] == OK])
+            pilot.append(channels_of(outputs, rows)[outputs["code"][rows] == OK].astype(np.float64))
             if call_first in planned:
                 cached[call_first] = outputs
         lo, hi = histogram_edges(np.concatenate(pilot), n_bins)

@@ -139,6 +139,9 @@ def quantiles_from_histogram(counts, lo, hi, vmin, vmax, quantiles):
     return out
 
 
+BLOCK = 128  # samples per float64 reduction block in `Accumulator.add`
+
+
 class Accumulator:
     """Everything streamed so far over samples `x` `(b, T, C)`: the moments tree, the
     histogram on edges `lo`, `hi` `(T, C)`, exact extrema (over successful rollouts), the
@@ -153,14 +156,20 @@ class Accumulator:
         self.failed = np.zeros(0, np.int64)
 
     def add(self, unit, index, x, code, ok_code=0):
-        """Unit `unit`: samples `index` `(b,)`, values `x` `(b, T, C)`, status `code` `(b,)`."""
+        """Unit `unit`: samples `index` `(b,)`, values `x` `(b, T, C)` (any float dtype), status
+        `code` `(b,)`. The successful samples are converted to float64 and reduced `BLOCK` at a
+        time (their moments merged in order), so host memory does not grow with `b`."""
         ok = code == ok_code
-        x_ok = x[ok]
-        self.tree.push(0, unit, Moments.of(x_ok))
-        self.counts += bin_counts(x_ok, self.lo, self.hi, self.n_bins)
-        if x_ok.shape[0]:
-            self.vmin = np.minimum(self.vmin, x_ok.min(axis=0))
-            self.vmax = np.maximum(self.vmax, x_ok.max(axis=0))
+        moments = None
+        for start in range(0, max(x.shape[0], 1), BLOCK):
+            block = x[start : start + BLOCK][ok[start : start + BLOCK]].astype(np.float64)
+            part = Moments.of(block)
+            moments = part if moments is None else moments.merge(part)
+            self.counts += bin_counts(block, self.lo, self.hi, self.n_bins)
+            if block.shape[0]:
+                self.vmin = np.minimum(self.vmin, block.min(axis=0))
+                self.vmax = np.maximum(self.vmax, block.max(axis=0))
+        self.tree.push(0, unit, moments)
         self.codes += np.bincount(code, minlength=len(self.codes))[: len(self.codes)]
         self.failed = np.concatenate([self.failed, index[~ok]])[: self.n_listed]
 
