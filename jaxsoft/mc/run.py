@@ -371,6 +371,7 @@ def montecarlo(
                 fresh_samples += x.shape[0]
                 if store_trajectories:
                     stored.append({"index": index} | {k_: v[rows] for k_, v in outputs.items()})
+            del outputs, x  # free this call's host copies before the next call returns
         if store_trajectories:
             arrays = {k_: np.concatenate([s[k_] for s in stored]) for k_ in stored[0]}
             storage.save_npz(storage.trajectory_path(out, chunk), arrays | {"t": t})
