@@ -17,7 +17,7 @@ So `M = sum mu J^T J` and the force `sum mu J^T (p'' + i g)` need only quadratur
 over c, c', c'', E at the nodes, each a power of d times a function of theta alone:
 23 sums per section, independent of the other sections; rotation leaves inner products
 unchanged, and the section frame (R, P, P'') enters once per section. Then an O(N^2)
-assembly and an unrolled LDL^T solve; no autodiff and no per-node Jacobian.
+assembly (`inertia_and_forces`); no autodiff and no per-node Jacobian.
 
 Two layouts of the same program:
 - `unroll=False` (one state): the node sums are reductions over a node axis, few XLA ops;
