@@ -136,22 +136,25 @@ def rk4_step(model, params, y, t, dt, tau_fn, scan_stages=False):
     list of 4N scalars (batched layout, see `simulate(..., batched=True)`).
 
     `scan_stages`: run the four stages as a `lax.scan`, so that the program holds one
-    copy of the dynamics instead of four: 2-3x faster to compile, but about 15 % slower
-    to run in the batched layout and reverse mode through it about 3x slower; what
-    forward-only fits want (`jaxsoft.identify`)."""
+    copy of the dynamics instead of four: what forward-only fits want (`jaxsoft.identify`).
+    Measured with every rollout scanned (`benchmarks/results/simulate_scan_stages.json`
+    against `simulate.json`, batch 1024 float32): compile 4.0 s instead of 12.5 s, run
+    318k instead of 376k rollout-steps/s; reverse mode 21.6x the forward time instead
+    of 6.7x."""
     f = _rhs(model, params, tau_fn, len(y) // 2)
 
     def stage(carry, c, b):
-        k, total = carry
-        k = f(t + c * dt, _axpy(c * dt, k, y))
+        k, total = carry  # k None: the first stage, at y itself
+        k = f(t + c * dt, y if k is None else _axpy(c * dt, k, y))
         return k, _axpy(b * dt, k, total)
 
-    carry = (jax.tree_util.tree_map(jnp.zeros_like, y), y)
     if scan_stages:
         dtype = jnp.result_type(*jax.tree_util.tree_leaves(y))
         coefficients = (jnp.asarray(_RK4_C, dtype), jnp.asarray(_RK4_B, dtype))
+        carry = (jax.tree_util.tree_map(jnp.zeros_like, y), y)
         carry, _ = jax.lax.scan(lambda carry_, cb: (stage(carry_, *cb), None), carry, coefficients)
     else:
+        carry = (None, y)
         for c, b in zip(_RK4_C, _RK4_B):
             carry = stage(carry, c, b)
     return carry[1]

@@ -42,9 +42,10 @@ DEVICE_COUNT = "xla_force_host_platform_device_count"
 
 def use_one_cpu_device_per_core():
     """Split the host CPU into one JAX device per core (`XLA_FLAGS=--xla_force_host_platform_device_count=N`), so
-    that sharded batches (`jaxsoft montecarlo`) run one shard per core: measured 1.5x the
-    rollout-steps/s of a single CPU device on the 2-core machine (XLA runs the small
-    kernels of one device mostly on one core). Only where it can still take effect: the
+    that sharded batches (`jaxsoft montecarlo`) run one shard per core: 1.5x the
+    rollout-steps/s of a single CPU device on the 2-core machine (506k against 342k,
+    `benchmarks/results/montecarlo_devices_{2,1}.json`; XLA runs the small kernels of
+    one device mostly on one core). Only where it can still take effect: the
     backend not started and `XLA_FLAGS` naming no device count. Returns the count in effect
     (None if unknown)."""
     flags = os.environ.get("XLA_FLAGS", "")

@@ -81,3 +81,21 @@ def test_batched_simulate_gradient_matches_array_layout():
     grads = [jax.jit(jax.grad(lambda kb, b=b: loss(kb, b)))(params.kb) for b in (False, True)]
     assert float(jnp.max(jnp.abs(grads[0]))) > 0
     np.testing.assert_allclose(np.asarray(grads[1]), np.asarray(grads[0]), rtol=1e-10)
+
+
+@pytest.mark.parametrize("batched", [False, True], ids=["array", "batched"])
+def test_rk4_stages_as_a_scan_equal_the_unrolled_stages(batched):
+    """`rk4_step(..., scan_stages=True)` is the same step, in both state layouts."""
+    from jaxsoft.integrate import rk4_step
+
+    model, params = PCC(2), Params.soft_arm(2)
+    q, qd, _ = random_state(np.random.default_rng(7), 2)
+    y = jnp.concatenate([q, qd])
+    y = [y[j] for j in range(8)] if batched else y
+    tau_fn = lambda t, q_, qd_: jnp.sin(3.0 * t) * jnp.ones(4)  # noqa: E731  time-dependent input
+    steps = [
+        jax.jit(lambda y_, s=s: rk4_step(model, params, y_, 0.1, 2e-3, tau_fn, scan_stages=s))(y) for s in (False, True)
+    ]
+    unrolled, scanned = (np.stack(v) if batched else np.asarray(v) for v in steps)
+    assert np.max(np.abs(unrolled - np.asarray(jnp.stack(y) if batched else y))) > 1e-6  # the step moves
+    np.testing.assert_allclose(scanned, unrolled, rtol=1e-13, atol=1e-14)

@@ -52,3 +52,21 @@ def test_one_cpu_device_per_core_before_the_backend_starts_only():
 def test_one_cpu_device_per_core_keeps_a_users_device_count():
     first, _, n_devices, _ = _devices(XLA_FLAGS="--xla_force_host_platform_device_count=3")
     assert (first, n_devices) == ("None", "3")
+
+
+CACHE = (
+    "import jax; from jaxsoft.cli import use_compilation_cache; use_compilation_cache(); "
+    "print(jax.config.jax_compilation_cache_dir)"
+)
+
+
+def test_cli_compilation_cache_folder_and_opt_out(tmp_path):
+    """`JAXSOFT_CACHE_DIR` names the persistent cache folder; `off` leaves JAX's default."""
+    environment = {k: v for k, v in os.environ.items() if k != "JAXSOFT_CACHE_DIR"}
+
+    def folder(value):
+        env = dict(environment, JAXSOFT_CACHE_DIR=value, JAX_PLATFORMS="cpu")
+        return subprocess.run([sys.executable, "-c", CACHE], env=env, capture_output=True, text=True, check=True).stdout.strip()
+
+    assert folder(str(tmp_path / "xla")) == str(tmp_path / "xla")
+    assert folder("off") in ("None", "")

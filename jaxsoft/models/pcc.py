@@ -94,20 +94,18 @@ class PCC(ContinuumModel):
         return EnergyTerms(gravity, bending, extension)
 
     def _elastic_parts(self, params, q):
-        """`B + E` as a list of 2N scalars, `q` a list of 2N scalars."""
+        """`(B, E)` as lists of 2N scalars, for `q` a sequence of 2N scalars."""
         n = self.n_sections
         d, kappa = q[:n], q[n:]
         kb, ke, rest = params.kb, params.ke, params.rest_length
-        return [0.5 * kb[i] * kappa[i] ** 2 + ke[i] * (d[i] - rest[i]) for i in range(n)] + [
-            kb[i] * kappa[i] * d[i] for i in range(n)
-        ]
+        B = [0.5 * kb[i] * kappa[i] ** 2 for i in range(n)] + [kb[i] * kappa[i] * d[i] for i in range(n)]
+        E = [ke[i] * (d[i] - rest[i]) for i in range(n)] + [jnp.zeros_like(kappa[i]) for i in range(n)]
+        return B, E
 
     def elastic_forces(self, params, q):
         """`(B, E)`: closed-form gradients of the bending and extension energies."""
-        d, kappa = self.split(q)
-        B = jnp.concatenate([0.5 * params.kb * kappa**2, params.kb * kappa * d])
-        E = jnp.concatenate([params.ke * (d - params.rest_length), jnp.zeros_like(kappa)])
-        return B, E
+        B, E = self._elastic_parts(params, [q[j] for j in range(2 * self.n_sections)])
+        return jnp.stack(B), jnp.stack(E)
 
     def generalized_gravity(self, params, q, mu, J):
         """`G = g sum_n mu_n dz_n/dq`: the quadrature of the closed-form gradient."""
@@ -139,6 +137,6 @@ class PCC(ContinuumModel):
         `ContinuumModel.acceleration_parts`)."""
         self.check_parts(params, q, qd, tau)
         M, force = self._inertia_and_forces(params, q, qd, True)
-        elastic = self._elastic_parts(params, q)
-        rhs = [tau[j] - force[j] - elastic[j] - params.damping[j] * qd[j] for j in range(len(q))]
+        B, E = self._elastic_parts(params, q)
+        rhs = [tau[j] - force[j] - B[j] - E[j] - params.damping[j] * qd[j] for j in range(len(q))]
         return stored(solve_spd_unrolled(M, rhs), q[0])
