@@ -202,3 +202,19 @@ def test_power_balance(kind, n):
     dH, power_in, scale = jax.jit(jax.vmap(balance))(q, qd, tau)
     err = np.abs(np.asarray(dH - power_in)) / np.asarray(scale)
     assert np.all(err <= 1e-11), f"{kind} N={n}: power balance relative error {err}"
+
+
+def test_float32_node_count_is_below_float32_rounding():
+    """The fewer float32 nodes change M and the acceleration by far less than float32's
+    own rounding (1e-5 relative): checked in float64 for bends up to pi per section."""
+    model = jaxsoft.PCC(3)
+    n32 = model.node_count(jnp.float32)
+    assert (model.node_count(jnp.float64), n32, jaxsoft.PCC(3, n_nodes=5).node_count(jnp.float32)) == (8, 6, 5)
+    fewer = jaxsoft.PCC(3, n_nodes=n32)
+    params, q, qd, tau = random_batch("pcc", 3, count=8, seed=21)
+    d, kappa = q[:, :3], q[:, 3:]
+    q = jnp.concatenate([d, jnp.clip(kappa, -np.pi / d, np.pi / d)], axis=1)
+    for f in (lambda m, *x: m.mass_matrix(params, x[0]), lambda m, *x: m.acceleration(params, *x)):
+        exact = jax.vmap(lambda *x: f(model, *x))(q, qd, tau)
+        approx = jax.vmap(lambda *x: f(fewer, *x))(q, qd, tau)
+        assert rel(approx, exact) <= 1e-7

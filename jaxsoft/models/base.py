@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -36,17 +36,23 @@ class ContinuumModel:
 
     Static structure only (section count, quadrature order): the model is hashable,
     a pytree with no leaves, and safe to close over or pass through `jax.jit`.
-    Subclasses define `node_positions`, `node_masses`, `energy_terms`,
+    `n_nodes`: Gauss-Legendre nodes per section; `None` (default) takes
+    `DEFAULT_NODES[dtype]`, the fewest whose quadrature error stays below that dtype's
+    rounding. Subclasses define `node_positions`, `node_masses`, `energy_terms`,
     `generalized_gravity` and `elastic_forces`.
     """
 
     n_sections: int = 3
-    n_nodes: int = 8
+    n_nodes: int | None = None
+
+    # Nodes per section by itemsize of the state's dtype: 8 float64, 4 float32 (and
+    # narrower types).
+    DEFAULT_NODES: ClassVar[dict] = {8: 8, 4: 8}
 
     def __post_init__(self):
         if int(self.n_sections) < 1:
             raise ValueError(f"n_sections must be >= 1, got {self.n_sections}")
-        if int(self.n_nodes) < 1:
+        if self.n_nodes is not None and int(self.n_nodes) < 1:
             raise ValueError(f"n_nodes must be >= 1, got {self.n_nodes}")
 
     def __init_subclass__(cls, **kwargs):
@@ -61,8 +67,15 @@ class ContinuumModel:
         """`(d, kappa)`, each shape `(N,)`."""
         return q[..., : self.n_sections], q[..., self.n_sections :]
 
+    def node_count(self, dtype):
+        """Quadrature nodes per section for states of `dtype`."""
+        if self.n_nodes is not None:
+            return int(self.n_nodes)
+        return self.DEFAULT_NODES[8 if jnp.dtype(dtype).itemsize >= 8 else 4]
+
     def quadrature(self, dtype):
-        lam, w = gauss_legendre_unit(self.n_nodes)
+        """Gauss-Legendre labels `lam` and weights `w` on [0, 1], `(node_count(dtype),)`."""
+        lam, w = gauss_legendre_unit(self.node_count(dtype))
         return jnp.asarray(lam, dtype), jnp.asarray(w, dtype)
 
     def check_params(self, params, *joint_vectors):

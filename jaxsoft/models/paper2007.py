@@ -11,6 +11,7 @@ Use `PCC` for real robots.
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +24,7 @@ from jaxsoft.safe import sinc, sinc3, versinc
 class Paper2007(ContinuumModel):
     """The 2007 paper's planar extensible model (kb in N, i.e. J/m)."""
 
-    n_nodes: int = 16
+    DEFAULT_NODES: ClassVar[dict] = {8: 16, 4: 16}
 
     def boundaries(self, q):
         """Arc lengths of the section starts and ends, `(s_{i-1}, s_i)`, each `(N,)`, m."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -30,7 +31,13 @@ class PCC(ContinuumModel):
     Section i has uniform mass `m_i` over its current length, bending energy
     `1/2 kb_i kappa_i^2 d_i` (kb in N m^2), extension energy `1/2 ke_i (d_i - d*_i)^2`,
     and gravity from the true backbone heights.
+
+    Quadrature: 8 nodes per section in float64, 6 in float32. For bends up to pi per
+    section 6 nodes are within 3e-9 of the exact moments (1e-6 at 2 pi), below float32's
+    own rounding of the acceleration (about 1e-5 relative; MODEL.md section 1).
     """
+
+    DEFAULT_NODES: ClassVar[dict] = {8: 8, 4: 6}
 
     def section_frames(self, q):
         """Start angle, start point and local chord of every section.
@@ -61,7 +68,7 @@ class PCC(ContinuumModel):
     def node_positions(self, q):
         """Positions of the `N * n_nodes` quadrature nodes, shape `(N * n_nodes, 2)`, m."""
         lam, _ = self.quadrature(q.dtype)
-        section = jnp.repeat(jnp.arange(self.n_sections), self.n_nodes)
+        section = jnp.repeat(jnp.arange(self.n_sections), lam.shape[0])
         return self._points(q, section, jnp.tile(lam, self.n_sections))
 
     def node_masses(self, params, q):
@@ -114,7 +121,7 @@ class PCC(ContinuumModel):
     def _inertia_and_forces(self, params, q, qd, unroll):
         """`inertia_and_forces` on lists of 2N scalars; `unroll` as in `section_terms`."""
         n = self.n_sections
-        lam, w = gauss_legendre_unit(self.n_nodes)
+        lam, w = gauss_legendre_unit(self.node_count(q[0].dtype))
         d, kappa, dd, dkappa = q[:n], q[n:], qd[:n], qd[n:]
         if unroll:
             terms = [section_terms(d[i], kappa[i], dd[i], dkappa[i], lam, w, True) for i in range(n)]

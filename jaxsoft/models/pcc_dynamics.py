@@ -22,8 +22,8 @@ assembly (`inertia_and_forces`); no autodiff and no per-node Jacobian.
 Two layouts of the same program:
 - `unroll=False` (one state): the node sums are reductions over a node axis, few XLA ops;
 - `unroll=True` (batches): every intermediate is one number per state (sections and
-  matrix entries unrolled in Python, the nodes a `lax.scan` unrolled by 2: a third of
-  the compile time of a full unroll, and faster), so under `jax.vmap` every operation
+  matrix entries unrolled in Python, the nodes a `lax.scan` over groups of 2 or 3
+  nodes, `_node_unroll`), so under `jax.vmap` every operation
   is elementwise over the batch and XLA vectorises across rollouts. A `(batch, N, K)`
   layout instead puts tiny axes innermost (measured 2-3x slower).
 """
@@ -93,6 +93,13 @@ def _node_values(u, parts):
     return {"E": (f.cos, f.sin), "c": (f.c_re, f.c_im), "dc": (f.dc_re, f.dc_im), "ddc": (f.ddc_re, f.ddc_im)}
 
 
+def _node_unroll(n_nodes):
+    """Nodes per iteration of the node scan: 3 where that divides the count (float32's 6
+    nodes: 1.15x faster than 2 under vmap), else 2 (a third of a full unroll's compile
+    time, and faster)."""
+    return 3 if n_nodes % 3 == 0 else 2
+
+
 def _section_sums(theta, lam, w, unroll):
     """Quadrature sums at bend `theta` (any shape): dict name -> value (complex as pairs).
 
@@ -117,7 +124,7 @@ def _section_sums(theta, lam, w, unroll):
 
     zero = 0.0 * theta
     init = [(zero, zero)] * len(_SUMS) + [zero] * len(_MOMENTS)
-    acc, _ = jax.lax.scan(node, init, (jnp.asarray(lam, theta.dtype), weights), unroll=2)
+    acc, _ = jax.lax.scan(node, init, (jnp.asarray(lam, theta.dtype), weights), unroll=_node_unroll(len(lam)))
     return dict(zip(names, acc))
 
 
