@@ -68,6 +68,9 @@ def load_job(path):
 def run(args) -> int:
     import jax
 
+    from jaxsoft.xla_flags import use_one_cpu_device_per_core
+
+    use_one_cpu_device_per_core()  # the fit's rollouts are spread over the devices
     jax.config.update("jax_enable_x64", True)
     from jaxsoft.identify import fit
     from jaxsoft.identify.report import write_outputs

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.identify import equation_error, output_error, solvers, uncertainty
+from jaxsoft.identify.compile_ahead import CompileAhead
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params
 from jaxsoft.io import Log, load_logs
 from jaxsoft.params import Params
@@ -216,126 +217,142 @@ def fit(
         )
     lower, upper = _bound_arrays(free, bounds)
     prior_mean, prior_std = _prior_arrays(free, priors)
-    warnings = []
-    if init is None:
-        start, info = equation_error.initialize(model, logs, free, template, window_s)
-        warnings += info["warnings"]
-    else:
-        start = as_params(init, template)
-        info = None
-        start = template.replace(**{name: getattr(start, name) for name in free.names})
-    theta0 = np.clip(free.pack(start), lower, upper)
-    clock["initializer"] = time.perf_counter() - clock["start"]
     noise = _noise_levels(logs, noise_std, window_s)
     T = min(log.t.shape[0] for log in logs)
     train_stop = round(T * (1.0 - holdout))
     length = max(4, min(round(segment_s / logs[0].dt) + 1, train_stop))
-    span = None if holdout == 0 else (0, train_stop)
+    seg = output_error.make_segments(logs, length, noise, window_s, None if holdout == 0 else (0, train_stop))
+    validate = _as_logs(validate) if validate else []
+    predictions = _predictions(logs, noise, holdout, train_stop, open_loop, validate, noise_std, window_s)
+    spread, place = output_error.spread_over_devices(seg)
+    problem = _problem(
+        model, free, free_states, jacobian, spread, place, seg, template, prior_mean, prior_std, lower, upper
+    )
+    # The programs compile in the background while the initializer runs.
+    with CompileAhead() as ahead:
+        output_error.compile_ahead(
+            ahead, model, free, free_states, jacobian, jnp.zeros(free.size), spread.y0, spread, template,
+            [log for _, log, _ in predictions], window_s,
+        )  # fmt: skip
+        warnings = []
+        if init is None:
+            start, info = equation_error.initialize(model, logs, free, template, window_s)
+            warnings += info["warnings"]
+        else:
+            start = as_params(init, template)
+            info = None
+            start = template.replace(**{name: getattr(start, name) for name in free.names})
+        theta = np.clip(free.pack(start), lower, upper)
+        clock["initializer"] = time.perf_counter() - clock["start"]
+        y0, solution = np.asarray(seg.y0), None
+        ahead.wait("probe")
+        for _attempt in range(3):
+            n_sub, omega = output_error.substeps(
+                model, free.unpack(jnp.asarray(theta), template), logs, omega_dt
+            )
+            ahead.wait("blocks")
+            solution = solvers.levenberg_marquardt(
+                problem(n_sub), theta, y0, max_iter=max_iter, ftol=ftol, callback=callback
+            )
+            theta, y0 = solution["theta"], solution["y0"]
+            n_sub_final, _ = output_error.substeps(
+                model, free.unpack(jnp.asarray(theta), template), logs, omega_dt
+            )
+            if n_sub_final <= n_sub:
+                break
+            warnings.append(
+                f"the fitted arm is stiffer than the start: refitting with {n_sub_final} RK4 sub-steps per sample"
+            )
+        clock["output_error"] = time.perf_counter() - clock["start"] - clock["initializer"]
+        params = free.unpack(jnp.asarray(theta), template)
+        H, _, cost = solvers.assemble(problem(n_sub), solution["blocks"], theta)
+        n_res = int(np.asarray(solution["blocks"]["r"]).size)
+        stats = uncertainty.summarize(theta, H, cost, n_res, free.labels())
+        warnings += stats["warnings"]
+        if not solution["converged"]:
+            warnings.append(f"output error did not converge: {solution['message']}")
+        parts = free.slices()
+        metrics = {
+            "cost": cost,
+            "n_residuals": n_res,
+            "chi2_per_dof": stats["residual_variance"],
+            "iterations": solution["iterations"],
+            "n_sub": n_sub,
+            "omega_max_rad_s": omega,
+            "segment_length": seg.length,
+            "n_segments": int(seg.q.shape[0]),
+            "noise_std": [np.asarray(x).tolist() for x in noise],
+            "equation_error": None if info is None else {k: v for k, v in info.items() if k != "warnings"},
+        }
+        fit_metrics, traces = _fit_metrics(np.asarray(solution["blocks"]["r"]), seg, logs, noise)
+        metrics["fit"] = fit_metrics
+        clock["predict"] = time.perf_counter()
+        metrics["predictions"] = []
+        for kind, log, sigma in predictions:
+            ahead.wait(f"open_loop{log.t.shape[0]}")
+            sim = output_error.simulate_log(model, params, log, n_sub, window_s)
+            ok = bool(np.all(np.isfinite(sim)))
+            traces.append(
+                {
+                    "kind": kind,
+                    "log": log.source,
+                    "t": log.t,
+                    "measured": log.q,
+                    "simulated": sim,
+                    "noise_std": sigma,
+                }
+            )
+            metrics["predictions"].append(
+                {
+                    "kind": kind,
+                    "log": log.source,
+                    "start_s": float(log.t[0]),
+                    "duration_s": float(log.t[-1] - log.t[0]),
+                    "ok": ok,
+                    "nrmse": nrmse(log.q, sim).tolist() if ok else None,
+                }
+            )
+        clock["predict"] = time.perf_counter() - clock["predict"]
+        clock["total"] = time.perf_counter() - clock["start"]
+        del clock["start"]
+        return FitResult(
+            model=model,
+            params=params,
+            init=start,
+            free=free,
+            labels=free.labels(),
+            std_error={name: stats["std_error"][parts[name]] for name in free.names},
+            ci95_low={name: stats["ci95_low"][parts[name]] for name in free.names},
+            ci95_high={name: stats["ci95_high"][parts[name]] for name in free.names},
+            covariance_log=stats["covariance_log"],
+            correlation=stats["correlation"],
+            history=solution["history"],
+            converged=solution["converged"],
+            message=solution["message"],
+            iterations=solution["iterations"],
+            metrics=metrics,
+            warnings=warnings,
+            timings=clock,
+            n_sub=n_sub,
+            segment_length=seg.length,
+            traces=traces,
+        )
 
-    theta, y0, solution = theta0, None, None
-    for attempt in range(3):
-        n_sub, omega = output_error.substeps(model, free.unpack(jnp.asarray(theta), template), logs, omega_dt)
-        seg = output_error.make_segments(logs, length, n_sub, noise, window_s, span)
-        y0 = np.asarray(seg.y0) if y0 is None or y0.shape != seg.y0.shape else y0
-        problem = _problem(
-            model, free, free_states, jacobian, seg, template, prior_mean, prior_std, lower, upper
-        )
-        solution = solvers.levenberg_marquardt(
-            problem, theta, y0, max_iter=max_iter, ftol=ftol, callback=callback
-        )
-        theta, y0 = solution["theta"], solution["y0"]
-        n_sub_final, _ = output_error.substeps(
-            model, free.unpack(jnp.asarray(theta), template), logs, omega_dt
-        )
-        if n_sub_final <= n_sub:
-            break
-        warnings.append(
-            f"the fitted arm is stiffer than the start: refitting with {n_sub_final} RK4 sub-steps per sample"
-        )
-    clock["output_error"] = time.perf_counter() - clock["start"] - clock["initializer"]
-    params = free.unpack(jnp.asarray(theta), template)
-    H, _, cost = solvers.assemble(problem, solution["blocks"], theta)
-    n_res = int(np.asarray(solution["blocks"]["r"]).size)
-    stats = uncertainty.summarize(theta, H, cost, n_res, free.labels())
-    warnings += stats["warnings"]
-    if not solution["converged"]:
-        warnings.append(f"output error did not converge: {solution['message']}")
-    parts = free.slices()
-    metrics = {
-        "cost": cost,
-        "n_residuals": n_res,
-        "chi2_per_dof": stats["residual_variance"],
-        "iterations": solution["iterations"],
-        "n_sub": n_sub,
-        "omega_max_rad_s": omega,
-        "segment_length": length,
-        "n_segments": int(seg.q.shape[0]),
-        "noise_std": [np.asarray(x).tolist() for x in noise],
-        "equation_error": None if info is None else {k: v for k, v in info.items() if k != "warnings"},
-    }
-    fit_metrics, traces = _fit_metrics(np.asarray(solution["blocks"]["r"]), seg, logs, noise)
-    metrics["fit"] = fit_metrics
-    clock["predict"] = time.perf_counter()
-    predictions = []
+
+def _predictions(logs, noise, holdout, train_stop, open_loop, validate, noise_std, window_s):
+    """`(kind, log, noise std)` of each open-loop prediction: the fitted logs, their
+    held-out ends, and the validation logs."""
+    out = []
     for i, log in enumerate(logs):
         if open_loop:
-            predictions.append(("open_loop", log, noise[i]))
+            out.append(("open_loop", log, noise[i]))
         if holdout > 0:
-            predictions.append(("holdout", _slice(log, train_stop, log.t.shape[0]), noise[i]))
-    validate = _as_logs(validate) if validate else []
-    predictions += [
+            out.append(("holdout", _slice(log, train_stop, log.t.shape[0]), noise[i]))
+    out += [
         ("validation", log, sigma)
         for log, sigma in zip(validate, _noise_levels(validate, noise_std, window_s))
     ]
-    metrics["predictions"] = []
-    for kind, log, sigma in predictions:
-        sim = output_error.simulate_log(model, params, log, n_sub, window_s)
-        ok = bool(np.all(np.isfinite(sim)))
-        traces.append(
-            {
-                "kind": kind,
-                "log": log.source,
-                "t": log.t,
-                "measured": log.q,
-                "simulated": sim,
-                "noise_std": sigma,
-            }
-        )
-        metrics["predictions"].append(
-            {
-                "kind": kind,
-                "log": log.source,
-                "start_s": float(log.t[0]),
-                "duration_s": float(log.t[-1] - log.t[0]),
-                "ok": ok,
-                "nrmse": nrmse(log.q, sim).tolist() if ok else None,
-            }
-        )
-    clock["predict"] = time.perf_counter() - clock["predict"]
-    clock["total"] = time.perf_counter() - clock["start"]
-    del clock["start"]
-    return FitResult(
-        model=model,
-        params=params,
-        init=start,
-        free=free,
-        labels=free.labels(),
-        std_error={name: stats["std_error"][parts[name]] for name in free.names},
-        ci95_low={name: stats["ci95_low"][parts[name]] for name in free.names},
-        ci95_high={name: stats["ci95_high"][parts[name]] for name in free.names},
-        covariance_log=stats["covariance_log"],
-        correlation=stats["correlation"],
-        history=solution["history"],
-        converged=solution["converged"],
-        message=solution["message"],
-        iterations=solution["iterations"],
-        metrics=metrics,
-        warnings=warnings,
-        timings=clock,
-        n_sub=n_sub,
-        segment_length=length,
-        traces=traces,
-    )
+    return out
 
 
 def _noise_levels(logs, noise_std, window_s):
@@ -353,16 +370,24 @@ def _noise_levels(logs, noise_std, window_s):
     return out
 
 
-def _problem(model, free, free_states, jacobian, seg, base, prior_mean, prior_std, lower, upper):
+def _problem(
+    model, free, free_states, jacobian, spread, place, seg, base, prior_mean, prior_std, lower, upper
+):
+    """`at(n_sub)`: the `solvers.Problem` of the segments `seg` with `n_sub` RK4 sub-steps
+    per sample, evaluated on `spread` (`output_error.spread_over_devices`)."""
     if jacobian not in ("fd", "jvp"):
         raise ValueError(f"jacobian must be 'fd' or 'jvp', got {jacobian!r}")
 
-    def blocks(theta, y0):
-        return output_error.normal_equations(
-            model, free, free_states, jacobian, jnp.asarray(theta), jnp.asarray(y0), seg, base
-        )
+    def at(n_sub):
+        def blocks(theta, y0):
+            out = output_error.normal_equations(
+                model, free, free_states, jacobian, jnp.asarray(theta), place(y0), spread, base, np.int32(n_sub)
+            )  # fmt: skip
+            return output_error.unpadded(out, seg.q.shape[0])
 
-    return solvers.Problem(blocks, free_states, prior_mean, prior_std, lower, upper)
+        return solvers.Problem(blocks, free_states, prior_mean, prior_std, lower, upper)
+
+    return at
 
 
 def _fit_metrics(r, seg, logs, noise):

@@ -1,0 +1,118 @@
+"""The fit's compiled programs: the segment rollout against `simulate`, one program for
+any sub-step count, background compiles that later calls reuse, and segments spread over
+several devices giving the blocks of one device."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.monitoring
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsoft import PCC, InputTable, Params, simulate
+from jaxsoft.identify import output_error
+from jaxsoft.identify.compile_ahead import CompileAhead
+from jaxsoft.identify.parameterization import FreeSet
+
+MODEL = PCC(2)
+PARAMS = Params(mass=[0.3, 0.2], kb=[0.5, 0.3], ke=[400.0, 300.0], rest_length=[0.3, 0.25], damping=0.001)
+DT = 0.01
+
+
+def segments(n_segments=3, length=6, seed=0):
+    """Segments of a simulated log (inputs sampled at the log's rate, 1 % noise on q)."""
+    rng = np.random.default_rng(seed)
+    T = n_segments * length
+    t = np.arange(T) * DT
+    tau = np.stack([5.0 + np.sin(7 * t + rng.uniform(0, 6)), 3.0 + np.sin(5 * t),
+                    0.2 * np.sin(9 * t), 0.1 * np.cos(4 * t)], 1)  # fmt: skip
+    q0 = jnp.concatenate([PARAMS.rest_length, jnp.array([0.5, 0.3])])
+    table = InputTable(jnp.asarray(t), jnp.asarray(tau))
+    traj = simulate(MODEL, PARAMS, q0, jnp.zeros(4), table, dt=DT / 10, t1=t[-1], save_every=10)
+    assert bool(traj.ok), traj.message()
+    q = np.asarray(traj.q) * (1.0 + 0.01 * rng.normal(size=(T, 4)))
+    log = type("Log", (), {"t": t, "q": q, "tau": tau, "dt": DT})()
+    return output_error.make_segments([log], length, [np.full(4, 0.01)], window_s=0.07)
+
+
+@pytest.mark.parametrize("batched", [True, False])
+def test_rollout_with_substeps_matches_simulate(batched):
+    seg = segments()
+    y0, tau, n_sub = seg.y0[0], seg.tau[0], 3
+    t = np.arange(tau.shape[0]) * DT
+    ours = jax.jit(output_error.rollout, static_argnums=(0, 6))(MODEL, PARAMS, y0, tau, seg.dt, n_sub, batched)
+    table = InputTable(jnp.asarray(t), tau, interpolation="linear")
+    ref = simulate(MODEL, PARAMS, y0[:4], y0[4:], table, dt=DT / n_sub, t1=t[-1], save_every=n_sub)
+    assert ref.q.shape == ours.shape and bool(ref.ok)
+    np.testing.assert_allclose(ours, ref.q, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(ref.q))))
+
+
+def backend_compiles(name):
+    """A list that grows by one entry per XLA compile of a function called `name`."""
+    seen = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, _secs, fun_name="", **_: seen.append(fun_name)
+        if event == "/jax/core/compile/backend_compile_duration" and name in fun_name
+        else None
+    )
+    return seen
+
+
+def test_background_compile_serves_every_substep_count():
+    seg = segments(seed=1)
+    free = FreeSet(("kb", "ke"), 2)
+    theta = jnp.log(jnp.concatenate([PARAMS.kb, PARAMS.ke]))
+    compiles = backend_compiles("normal_equations")
+    with CompileAhead() as ahead:
+        output_error.compile_ahead(ahead, MODEL, free, True, "fd", theta, seg.y0, seg, PARAMS, [])
+        ahead.wait("blocks")
+    assert len(compiles) == 1
+    results = [
+        output_error.normal_equations(MODEL, free, True, "fd", theta, seg.y0, seg, PARAMS, np.int32(n))
+        for n in (1, 2, 4)
+    ]
+    assert len(compiles) == 1, "a call after the background compile, or another n_sub, compiled again"
+    # More sub-steps converge: the rollouts differ, but less and less.
+    r1, r2, r4 = (np.asarray(r["r"]) for r in results)
+    assert 0 < np.max(np.abs(r4 - r2)) < np.max(np.abs(r2 - r1))
+
+
+SPREAD_WORKER = """
+import json, sys
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, {tests!r})
+from test_fit_programs import MODEL, PARAMS, segments
+from jaxsoft.identify import output_error
+from jaxsoft.identify.parameterization import FreeSet
+seg = segments(n_segments=4, length=5, seed=2)
+free = FreeSet(("kb", "ke"), 2)
+theta = jnp.log(jnp.concatenate([PARAMS.kb, PARAMS.ke]))
+y0 = np.asarray(seg.y0) + 1e-3
+one = output_error.normal_equations(MODEL, free, True, "fd", theta, jnp.asarray(y0), seg, PARAMS, np.int32(2))
+spread, place = output_error.spread_over_devices(seg)
+many = output_error.normal_equations(MODEL, free, True, "fd", theta, place(y0), spread, PARAMS, np.int32(2))
+many = output_error.unpadded(many, 4)
+print(json.dumps({{"devices": len(jax.devices()), "padded": int(spread.q.shape[0]),
+                   "shards": len(spread.q.sharding.device_set),
+                   "diff": {{k: float(np.max(np.abs(np.asarray(many[k]) - np.asarray(one[k])))) for k in one}},
+                   "shapes_equal": all(np.shape(many[k]) == np.shape(one[k]) for k in one),
+                   "scale": {{k: float(np.max(np.abs(np.asarray(one[k])))) for k in one}}}}))
+"""
+
+
+def test_segments_spread_over_three_devices_give_the_same_blocks():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=3", JAX_PLATFORMS="cpu")
+    code = SPREAD_WORKER.format(tests=os.path.dirname(__file__))
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr[-3000:]
+    out = json.loads(done.stdout.strip().splitlines()[-1])
+    assert (out["devices"], out["padded"], out["shards"], out["shapes_equal"]) == (3, 6, 3, True)
+    # Residuals to rounding; the forward-difference blocks divide rounding by the 1e-6 step.
+    for key, diff in out["diff"].items():
+        tolerance = 1e-12 if key in ("r", "cost") else 1e-9
+        assert diff <= tolerance * max(out["scale"][key], 1.0), (key, diff)
