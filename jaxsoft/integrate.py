@@ -375,10 +375,22 @@ def stiffness_matrix(model, params, q):
 def fastest_mode(model, params, q):
     """Largest natural angular frequency (rad/s) of the arm linearised at `q`
     (from `M^{-1} K`, damping ignored)."""
+    return fastest_mode_and_rate(model, params, q)[0]
+
+
+def fastest_mode_and_rate(model, params, q):
+    """`(omega, rate)` at `q`: `fastest_mode`, and the largest |eigenvalue| (1/s) of the
+    dynamics linearised at rest there with damping, `x' = [[0, I], [-M^-1 K, -M^-1 D]] x`.
+    Without damping they are equal; a heavily damped light joint makes `rate` larger,
+    and RK4 is stable only for `rate dt` below about 2.8."""
+    n = q.shape[0]
     M = model.mass_matrix(params, q)
     K = stiffness_matrix(model, params, q)
-    eig = jnp.linalg.eigvals(jnp.linalg.solve(M, K))
-    return jnp.sqrt(jnp.max(jnp.abs(eig)))
+    D = jnp.diag(jnp.broadcast_to(params.damping, (n,)).astype(q.dtype))
+    MK, MD = jnp.split(jnp.linalg.solve(M, jnp.concatenate([K, D], axis=1)), 2, axis=1)
+    omega = jnp.sqrt(jnp.max(jnp.abs(jnp.linalg.eigvals(MK))))
+    A = jnp.block([[jnp.zeros((n, n), q.dtype), jnp.eye(n, dtype=q.dtype)], [-MK, -MD]])
+    return omega, jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
 
 
 def stable_dt(model, params, q, omega_dt=0.5):

@@ -3,6 +3,7 @@ any sub-step count, background compiles that later calls reuse, and segments spr
 several devices giving the blocks of one device."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from jaxsoft import PCC, InputTable, Params, simulate
 from jaxsoft.identify import output_error
 from jaxsoft.identify.compile_ahead import CompileAhead
 from jaxsoft.identify.parameterization import FreeSet
+from jaxsoft.integrate import fastest_mode_and_rate
 
 MODEL = PCC(2)
 PARAMS = Params(mass=[0.3, 0.2], kb=[0.5, 0.3], ke=[400.0, 300.0], rest_length=[0.3, 0.25], damping=0.001)
@@ -89,6 +91,7 @@ sys.path.insert(0, {tests!r})
 from test_fit_programs import MODEL, PARAMS, segments
 from jaxsoft.identify import output_error
 from jaxsoft.identify.parameterization import FreeSet
+from jaxsoft.integrate import fastest_mode_and_rate
 seg = segments(n_segments=4, length=5, seed=2)
 free = FreeSet(("kb", "ke"), 2)
 theta = jnp.log(jnp.concatenate([PARAMS.kb, PARAMS.ke]))
@@ -116,3 +119,36 @@ def test_segments_spread_over_three_devices_give_the_same_blocks():
     for key, diff in out["diff"].items():
         tolerance = 1e-12 if key in ("r", "cost") else 1e-9
         assert diff <= tolerance * max(out["scale"][key], 1.0), (key, diff)
+
+
+def test_damped_rate_is_the_linearised_dynamics_eigenvalue():
+    """`fastest_mode_and_rate` against the Jacobian of the full first-order dynamics at
+    rest, held there by the static torque (so M^-1 K, M^-1 D are all that remain)."""
+    heavy = PARAMS.replace(damping=[0.5, 0.3, 0.2, 0.05])
+    q = jnp.concatenate([PARAMS.rest_length * 1.02, jnp.array([0.5, -0.3])])
+    hold = sum(MODEL.potential_forces(heavy, q))
+    for params in (PARAMS.replace(damping=0.0), heavy):
+
+        def rhs(y, params=params):
+            return jnp.concatenate([y[4:], MODEL.acceleration(params, y[:4], y[4:], hold)])
+
+        A = jax.jacfwd(rhs)(jnp.concatenate([q, jnp.zeros(4)]))
+        expected = np.max(np.abs(np.linalg.eigvals(np.asarray(A))))
+        omega, rate = fastest_mode_and_rate(MODEL, params, q)
+        np.testing.assert_allclose(float(rate), expected, rtol=1e-8)
+    undamped = fastest_mode_and_rate(MODEL, PARAMS.replace(damping=0.0), q)
+    np.testing.assert_allclose(float(undamped[1]), float(undamped[0]), rtol=1e-8)
+    assert float(rate) > 10 * float(omega)  # the heavy damping dominates
+
+
+def test_substeps_keep_heavily_damped_rollouts_stable():
+    seg = segments(seed=3)
+    heavy = PARAMS.replace(damping=[0.5, 0.3, 0.2, 0.05])
+    log = type("Log", (), {"t": np.arange(18) * DT, "q": np.asarray(seg.q).reshape(-1, 4), "dt": DT})()
+    n_sub, omega = output_error.substeps(MODEL, heavy, [log])
+    assert n_sub > 5 * math.ceil(omega * DT / 0.5)  # set by the damping, not by omega
+    go = jax.jit(output_error.rollout, static_argnums=(0,))
+    stable = go(MODEL, heavy, seg.y0[0], seg.tau[0], seg.dt, n_sub)
+    assert bool(jnp.all(jnp.isfinite(stable)))
+    unstable = go(MODEL, heavy, seg.y0[0], seg.tau[0], seg.dt, math.ceil(omega * DT / 0.5))
+    assert not bool(jnp.all(jnp.isfinite(unstable)))

@@ -21,7 +21,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxsoft.identify.equation_error import smoothed_states
-from jaxsoft.integrate import fastest_mode, rk4_step
+from jaxsoft.integrate import fastest_mode_and_rate, rk4_step
 
 
 @jax.tree_util.register_dataclass
@@ -48,21 +48,27 @@ class Segments:
         return self.q.shape[1]
 
 
+# RK4 is stable for |lambda h| below about 2.8 (2.785 on the negative real axis).
+STABLE_RATE_H = 2.0
+
+
 def substeps(model, params, logs, omega_dt=0.5, n_probe=8):
-    """RK4 sub-steps per sample interval so that `omega_max h <= omega_dt`, with
-    `omega_max` the fastest mode (`jaxsoft.integrate.fastest_mode`) over a few states
-    of the logs. Returns `(n_sub, omega_max)`."""
-    omega = 0.0
+    """RK4 sub-steps per sample interval so that `omega_max h <= omega_dt` (accuracy) and
+    `rate_max h <= STABLE_RATE_H` (stability of heavily damped joints), with `omega_max`,
+    `rate_max` from `jaxsoft.integrate.fastest_mode_and_rate` over a few states of the
+    logs. Returns `(n_sub, omega_max)`."""
+    omega = rate = 0.0
     for log in logs:
         for k in np.linspace(0, log.t.shape[0] - 1, n_probe).astype(int):
-            omega = max(omega, float(_fastest_mode(model, params, jnp.asarray(log.q[k]))))
-    if not np.isfinite(omega):
+            o, r = _probe(model, params, jnp.asarray(log.q[k]))
+            omega, rate = max(omega, float(o)), max(rate, float(r))
+    if not (np.isfinite(omega) and np.isfinite(rate)):
         raise ValueError("the model's fastest mode is not finite at the logged states: check the parameters")
     dt = logs[0].dt
-    return max(1, math.ceil(omega * dt / omega_dt)), omega
+    return max(1, math.ceil(omega * dt / omega_dt), math.ceil(rate * dt / STABLE_RATE_H)), omega
 
 
-_fastest_mode = jax.jit(fastest_mode, static_argnums=0)  # one compile per model and dtype
+_probe = jax.jit(fastest_mode_and_rate, static_argnums=0)  # one compile per model and dtype
 
 
 def compile_ahead(ahead, model, free, free_states, method, theta, y0, seg, base, logs, window_s=0.05):
@@ -77,7 +83,7 @@ def compile_ahead(ahead, model, free, free_states, method, theta, y0, seg, base,
     params, theta, base = abstract(free.unpack(theta, base), theta, base)
     n_sub = np.int32(1)  # the longest compile first
     ahead.submit("blocks", normal_equations, model, free, free_states, method, theta, y0, seg, base, n_sub)
-    ahead.submit("probe", _fastest_mode, model, params, *abstract(np.zeros(seg.q.shape[-1])))
+    ahead.submit("probe", _probe, model, params, *abstract(np.zeros(seg.q.shape[-1])))
     for log in logs:
         arguments = abstract(*open_loop_arguments(log, 1, window_s))
         ahead.submit(f"open_loop{log.t.shape[0]}", open_loop, model, params, *arguments)
