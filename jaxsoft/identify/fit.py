@@ -191,9 +191,11 @@ def fit(
     - `holdout`: fraction at the end of each log left out of the fit and predicted open
       loop; `validate`: further logs predicted open loop; `open_loop`: also predict each
       fitted log open loop from its first sample.
-    - `jacobian`: `"fd"` (vmapped forward differences of the rollout, default: compiles and
-      runs about twice as fast) or `"jvp"` (`jax.jacfwd` through the rollout, exact).
-    - `omega_dt`: RK4 sub-steps are chosen so that `omega_max h <= omega_dt`.
+    - `jacobian`: `"fd"` (vmapped forward differences of the rollout, default) or `"jvp"`
+      (`jax.jacfwd` through the rollout, exact; for 9 parameters and 19 segments of 500
+      steps its program compiled in 36 s instead of 3.3 s and ran 7x slower).
+    - `omega_dt`: RK4 sub-steps are chosen so that `omega_max h <= omega_dt` (and the
+      damped rate times h <= 2, `output_error.substeps`).
     - `max_iter`, `ftol`: Levenberg-Marquardt stops after `max_iter` iterations or when
       an accepted step lowers the cost by less than `ftol` (relative).
     - `callback(iteration, cost, lam, step)`: progress.
@@ -225,7 +227,7 @@ def fit(
     validate = _as_logs(validate) if validate else []
     predictions = _predictions(logs, noise, holdout, train_stop, open_loop, validate, noise_std, window_s)
     spread, place = output_error.spread_over_devices(seg)
-    problem = _problem(
+    problem_at = _problem(
         model, free, free_states, jacobian, spread, place, seg, template, prior_mean, prior_std, lower, upper
     )
     # The programs compile in the background while the initializer runs.
@@ -252,7 +254,7 @@ def fit(
             )
             ahead.wait("blocks")
             solution = solvers.levenberg_marquardt(
-                problem(n_sub), theta, y0, max_iter=max_iter, ftol=ftol, callback=callback
+                problem_at(n_sub), theta, y0, max_iter=max_iter, ftol=ftol, callback=callback
             )
             theta, y0 = solution["theta"], solution["y0"]
             n_sub_final, _ = output_error.substeps(
@@ -265,7 +267,7 @@ def fit(
             )
         clock["output_error"] = time.perf_counter() - clock["start"] - clock["initializer"]
         params = free.unpack(jnp.asarray(theta), template)
-        H, _, cost = solvers.assemble(problem(n_sub), solution["blocks"], theta)
+        H, _, cost = solvers.assemble(problem_at(n_sub), solution["blocks"], theta)
         n_res = int(np.asarray(solution["blocks"]["r"]).size)
         stats = uncertainty.summarize(theta, H, cost, n_res, free.labels())
         warnings += stats["warnings"]
@@ -287,31 +289,8 @@ def fit(
         fit_metrics, traces = _fit_metrics(np.asarray(solution["blocks"]["r"]), seg, logs, noise)
         metrics["fit"] = fit_metrics
         clock["predict"] = time.perf_counter()
-        metrics["predictions"] = []
-        for kind, log, sigma in predictions:
-            ahead.wait(f"open_loop{log.t.shape[0]}")
-            sim = output_error.simulate_log(model, params, log, n_sub, window_s)
-            ok = bool(np.all(np.isfinite(sim)))
-            traces.append(
-                {
-                    "kind": kind,
-                    "log": log.source,
-                    "t": log.t,
-                    "measured": log.q,
-                    "simulated": sim,
-                    "noise_std": sigma,
-                }
-            )
-            metrics["predictions"].append(
-                {
-                    "kind": kind,
-                    "log": log.source,
-                    "start_s": float(log.t[0]),
-                    "duration_s": float(log.t[-1] - log.t[0]),
-                    "ok": ok,
-                    "nrmse": nrmse(log.q, sim).tolist() if ok else None,
-                }
-            )
+        metrics["predictions"], predicted = _predict(model, params, predictions, n_sub, window_s, ahead)
+        traces += predicted
         clock["predict"] = time.perf_counter() - clock["predict"]
         clock["total"] = time.perf_counter() - clock["start"]
         del clock["start"]
@@ -337,6 +316,36 @@ def fit(
             segment_length=seg.length,
             traces=traces,
         )
+
+
+def _predict(model, params, predictions, n_sub, window_s, ahead):
+    """Open-loop predictions `(kind, log, noise std)`: their metrics and traces (lists)."""
+    metrics, traces = [], []
+    for kind, log, sigma in predictions:
+        ahead.wait(f"open_loop{log.t.shape[0]}")
+        sim = output_error.simulate_log(model, params, log, n_sub, window_s)
+        ok = bool(np.all(np.isfinite(sim)))
+        traces.append(
+            {
+                "kind": kind,
+                "log": log.source,
+                "t": log.t,
+                "measured": log.q,
+                "simulated": sim,
+                "noise_std": sigma,
+            }
+        )
+        metrics.append(
+            {
+                "kind": kind,
+                "log": log.source,
+                "start_s": float(log.t[0]),
+                "duration_s": float(log.t[-1] - log.t[0]),
+                "ok": ok,
+                "nrmse": nrmse(log.q, sim).tolist() if ok else None,
+            }
+        )
+    return metrics, traces
 
 
 def _predictions(logs, noise, holdout, train_stop, open_loop, validate, noise_std, window_s):
