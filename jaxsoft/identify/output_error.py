@@ -81,8 +81,10 @@ def compile_ahead(ahead, model, free, free_states, method, theta, y0, seg, base,
     # and `y0` keep their sharding.
     abstract = functools.partial(jax.eval_shape, lambda *x: x)
     params, theta, base = abstract(free.unpack(theta, base), theta, base)
-    n_sub = np.int32(1)  # the longest compile first
-    ahead.submit("blocks", normal_equations, model, free, free_states, method, theta, y0, seg, base, n_sub)
+    # The longest compile first; the sub-step count is a runtime value, any one serves.
+    ahead.submit(
+        "blocks", normal_equations, model, free, free_states, method, theta, y0, seg, base, np.int32(1)
+    )
     ahead.submit("probe", _probe, model, params, *abstract(np.zeros(seg.q.shape[-1])))
     for log in logs:
         arguments = abstract(*open_loop_arguments(log, 1, window_s))
