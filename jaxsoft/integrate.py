@@ -189,7 +189,9 @@ def _step_count(dt, t1, save_every):
     return n_steps, n_steps // int(save_every)
 
 
-def simulate(model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0, solver="rk4", batched=False):
+def simulate(
+    model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0, solver="rk4", batched=False
+):
     """Roll the arm out from `(q0, qd0)` over `[t0, t0 + t1]` with fixed-step RK4.
 
     **Arguments:**
@@ -375,7 +377,13 @@ def stiffness_matrix(model, params, q):
 def fastest_mode(model, params, q):
     """Largest natural angular frequency (rad/s) of the arm linearised at `q`
     (from `M^{-1} K`, damping ignored)."""
-    return fastest_mode_and_rate(model, params, q)[0]
+    return _natural_frequency(
+        jnp.linalg.solve(model.mass_matrix(params, q), stiffness_matrix(model, params, q))
+    )
+
+
+def _natural_frequency(MK):
+    return jnp.sqrt(jnp.max(jnp.abs(jnp.linalg.eigvals(MK))))
 
 
 def fastest_mode_and_rate(model, params, q):
@@ -388,7 +396,7 @@ def fastest_mode_and_rate(model, params, q):
     K = stiffness_matrix(model, params, q)
     D = jnp.diag(jnp.broadcast_to(params.damping, (n,)).astype(q.dtype))
     MK, MD = jnp.split(jnp.linalg.solve(M, jnp.concatenate([K, D], axis=1)), 2, axis=1)
-    omega = jnp.sqrt(jnp.max(jnp.abs(jnp.linalg.eigvals(MK))))
+    omega = _natural_frequency(MK)
     A = jnp.block([[jnp.zeros((n, n), q.dtype), jnp.eye(n, dtype=q.dtype)], [-MK, -MD]])
     return omega, jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
 
