@@ -83,18 +83,22 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
     n_single, n_batch, repeats = (2000, 20, 3) if args.quick else (20000, 100, 5)
     rows = []
-    for model in (PCC(), Paper2007()):
+    # PCC(n_nodes=8) in float32: yesterday's node count, against float32's default of 6.
+    for model in (PCC(), Paper2007(), PCC(n_nodes=8)):
+        label = type(model).__name__ + ("" if model.n_nodes is None else f" ({model.n_nodes} nodes)")
         for name, accel in _implementations(model).items():
             if isinstance(model, Paper2007) and name != "closed form":
                 continue
-            for dtype in ("float64", "float32"):
+            if model.n_nodes is not None and not name.startswith("closed form"):
+                continue
+            for dtype in ("float64", "float32") if model.n_nodes is None else ("float32",):
                 for batch in (0, 1024):
                     if batch and name == "Lagrangian autodiff" and args.quick:
                         continue
                     iters = n_batch if batch else (n_single // 10 if name == "Lagrangian autodiff" else n_single)
                     us, compile_s = measure(model, accel, dtype, batch, iters, repeats)
                     rows.append(
-                        dict(model=type(model).__name__, implementation=name, dtype=dtype,
+                        dict(model=label, implementation=name, dtype=dtype,
                              batch=batch or 1, us_per_eval=us, compile_s=compile_s)
                     )
                     print(f"{rows[-1]['model']:9s} {name:20s} {dtype} batch {batch or 1:5d}: "

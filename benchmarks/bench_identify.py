@@ -1,6 +1,8 @@
 """Benchmark `jaxsoft identify`: a 10 s, 1 kHz log of the 3-section synthetic arm with 9 free
 parameters (kb, ke, rest_length), wall time including compilation (target <= 20 s on
-2 CPU cores), plus the equation-error initializer and each Jacobian method alone.
+2 CPU cores), plus the equation-error initializer, each Jacobian method alone, and the
+forward-difference Jacobian program (compile, one evaluation) on one CPU device and on
+one device per core.
 
     python benchmarks/bench_identify.py [--solvers fd,jvp]
 
@@ -39,10 +41,38 @@ from jaxsoft.models import PCC
 FREE = ("kb", "ke", "rest_length")
 
 
+def jacobian_program(per_core):
+    """Compile time and median evaluation time of the forward-difference Jacobian program
+    (`normal_equations`, 19 segments of 500 steps), on one CPU device or, with `per_core`,
+    on one device per core as `jaxsoft identify` runs it. Called in a fresh process."""
+    from jaxsoft.identify import output_error
+
+    t, q, tau, sigma, _ = make(seed=0, duration=10.0, save_every=1)
+    log = type("Log", (), {"t": t, "q": q, "tau": tau, "dt": t[1] - t[0]})()
+    seg = output_error.make_segments([log], 501, [sigma])
+    spread, _ = output_error.spread_over_devices(seg)
+    free = FreeSet(FREE, 3)
+    theta = jax.numpy.log(jax.numpy.concatenate([TRUE.kb, TRUE.ke, TRUE.rest_length]))
+    args = (PCC(3), free, True, "fd", theta, spread.y0, spread, TRUE, np.int32(1))
+    start = time.perf_counter()
+    compiled = output_error.normal_equations.lower(*args).compile()
+    compile_s = time.perf_counter() - start
+    times = []
+    for _ in range(4):
+        start = time.perf_counter()
+        jax.block_until_ready(compiled(*args[4:]))
+        times.append(time.perf_counter() - start)
+    return {"devices": len(jax.devices()), "compile_s": compile_s, "evaluation_s": float(np.median(times[1:]))}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--solvers", default="fd,jvp", help="Jacobian methods timed in-process")
+    parser.add_argument("--jacobian-child", choices=("one", "per_core"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.jacobian_child:
+        print(json.dumps(jacobian_program(args.jacobian_child == "per_core")))
+        return
     results = {
         "machine": platform.platform(),
         "cpus": os.cpu_count(),
@@ -90,6 +120,18 @@ def main(argv=None):
             start = time.perf_counter()
             initialize(model, [log], FreeSet(FREE, 3), base)
             results[label] = time.perf_counter() - start
+        results["jacobian_program"] = {}
+        for layout in ("one", "per_core"):
+            child_env = dict(os.environ)
+            if layout == "per_core":  # as `jaxsoft identify` sets up
+                child_env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={os.cpu_count()}"
+            child = subprocess.run(
+                [sys.executable, __file__, "--jacobian-child", layout],
+                capture_output=True, text=True, check=False, env=child_env,
+            )  # fmt: skip
+            if child.returncode != 0:
+                raise SystemExit(f"Jacobian program child failed:\n{child.stderr}")
+            results["jacobian_program"][layout] = json.loads(child.stdout.strip().splitlines()[-1])
         results["solvers"] = {}
         for method in args.solvers.split(","):
             start = time.perf_counter()
@@ -116,6 +158,11 @@ def main(argv=None):
     print(f"{'same, warm compilation cache':<36}{results['cli_wall_warm_cache_s']:10.1f}")
     print(f"{'equation error (first call)':<36}{results['initializer_first_s']:10.2f}")
     print(f"{'equation error (compiled)':<36}{results['initializer_s']:10.2f}")
+    for layout, entry in results["jacobian_program"].items():
+        print(
+            f"{'Jacobian program, ' + str(entry['devices']) + ' device(s)':<36}{entry['evaluation_s']:10.2f}"
+            f"   per evaluation; compile {entry['compile_s']:.1f} s"
+        )
     for name, entry in results["solvers"].items():
         print(
             f"{name:<36}{entry['wall_s']:10.1f}   {entry['iterations']} iterations, max rel. error "

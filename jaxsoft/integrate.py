@@ -369,8 +369,8 @@ def simulate_in_chunks(
 
 
 def stiffness_matrix(model, params, q):
-    """Hessian of the potential energy at `q`, shape `(2N, 2N)` (forward over forward mode:
-    a quarter less compile time than `jax.hessian`)."""
+    """Hessian of the potential energy at `q`, shape `(2N, 2N)` (forward over forward mode,
+    which compiles faster than `jax.hessian`'s forward over reverse)."""
     return jax.jacfwd(jax.jacfwd(lambda q_: model.potential_energy(params, q_)))(q)
 
 

@@ -192,8 +192,8 @@ def fit(
       loop; `validate`: further logs predicted open loop; `open_loop`: also predict each
       fitted log open loop from its first sample.
     - `jacobian`: `"fd"` (vmapped forward differences of the rollout, default) or `"jvp"`
-      (`jax.jacfwd` through the rollout, exact; for 9 parameters and 19 segments of 500
-      steps its program compiled in 36 s instead of 3.3 s and ran 7x slower).
+      (`jax.jacfwd` through the rollout, exact; in `benchmarks/bench_identify.py` its fit
+      takes about 7x as long).
     - `omega_dt`: RK4 sub-steps are chosen so that `omega_max h <= omega_dt` (and the
       damped rate times h <= 2, `output_error.substeps`).
     - `max_iter`, `ftol`: Levenberg-Marquardt stops after `max_iter` iterations or when

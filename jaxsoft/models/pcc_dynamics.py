@@ -95,8 +95,7 @@ def _node_values(u, parts):
 
 def _node_unroll(n_nodes):
     """Nodes per iteration of the node scan: 3 where that divides the count (float32's 6
-    nodes: 1.15x faster than 2 under vmap), else 2 (a third of a full unroll's compile
-    time, and faster)."""
+    nodes), else 2. A few nodes per iteration, not all: a full unroll compiles slowly."""
     return 3 if n_nodes % 3 == 0 else 2
 
 
