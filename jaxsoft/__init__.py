@@ -4,7 +4,7 @@ from jaxsoft.xla_flags import enable_small_loop_kernels as _enable_small_loop_ke
 
 _enable_small_loop_kernels()
 
-from jaxsoft.integrate import InputTable as InputTable
+from jaxsoft.inputs import InputTable as InputTable
 from jaxsoft.integrate import Status as Status
 from jaxsoft.integrate import Trajectory as Trajectory
 from jaxsoft.integrate import simulate as simulate

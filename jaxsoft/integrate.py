@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from jaxsoft.inputs import as_input_function
 
 OK, NONFINITE, NONPOSITIVE_LENGTH = 0, 1, 2
 # No physical arm reaches 1e8 m, 1/m or their rates: a state beyond it has diverged.
@@ -59,51 +60,6 @@ class Trajectory:
         if code == OK:
             return "ok"
         return f"failed at t = {float(self.status.time):.6g} s (step {int(self.status.step)}): {STATUS_MESSAGES[code]}"
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class InputTable:
-    """Generalized forces sampled at times `t` `(K,)` s, values `tau` `(K, 2N)`.
-
-    `interpolation` is `"linear"` (default) or `"zoh"` (zero-order hold: the last
-    sample at or before t). Outside `[t[0], t[-1]]` the end values are held.
-    """
-
-    t: jax.Array
-    tau: jax.Array
-    interpolation: str = dataclasses.field(default="linear", metadata={"static": True})
-
-    def __post_init__(self):
-        if self.interpolation not in ("linear", "zoh"):
-            raise ValueError(
-                f"InputTable.interpolation must be 'linear' or 'zoh', got {self.interpolation!r}"
-            )
-
-    def __call__(self, t, q=None, qd=None):
-        if self.interpolation == "linear":
-            return jax.vmap(lambda column: jnp.interp(t, self.t, column), out_axes=-1)(self.tau.T)
-        index = jnp.clip(jnp.searchsorted(self.t, t, side="right") - 1, 0, self.t.shape[0] - 1)
-        return self.tau[index]
-
-
-def as_input_function(inputs, n_joints, dt, dtype, t0=0.0) -> Callable:
-    """Normalise `inputs` to a function `tau(t, q, qd)`.
-
-    Accepts None (no input), a callable `(t, q, qd) -> (2N,)` (a controller or a
-    signal), an `InputTable`, or an array `(K, 2N)` of samples at `t = t0 + k dt`
-    (linear interpolation, end values held).
-    """
-    if inputs is None:
-        return lambda t, q, qd: jnp.zeros(n_joints, dtype)
-    if isinstance(inputs, InputTable):
-        return inputs
-    if callable(inputs):
-        return inputs
-    table = jnp.asarray(inputs, dtype)
-    if table.ndim != 2 or table.shape[1] != n_joints:
-        raise ValueError(f"inputs: expected an array of shape (K, {n_joints}), got {table.shape}")
-    return InputTable(t0 + jnp.arange(table.shape[0], dtype=dtype) * dt, table)
 
 
 def _rhs(model, params, tau_fn, n):
@@ -229,7 +185,7 @@ def simulate(
     if q0.shape != (n_joints,) or qd0.shape != (n_joints,):
         raise ValueError(f"q0 and qd0 must have shape ({n_joints},), got {q0.shape} and {qd0.shape}")
     t0 = jnp.asarray(t0, dtype)
-    if inputs is not None and not callable(inputs) and not isinstance(inputs, InputTable):
+    if inputs is not None and not callable(inputs):
         inputs = as_input_function(inputs, n_joints, dt, dtype, t0)
     static = dict(dt=dt, t1=t1, save_every=int(save_every), solver=solver, batched=bool(batched))
     arrays = (params, q0, qd0, t0)
@@ -241,29 +197,59 @@ def simulate(
     return _rollout_jit_static_inputs(model, *arrays, inputs, **static)
 
 
-def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver, batched=False):
-    """The scan behind `simulate` (arguments already checked). `batched`: carry the
-    state as a list of scalars (see `simulate`)."""
-    solver_step = SOLVERS[solver]
-    _, n_saves = _step_count(dt, t1, save_every)
-    dtype = q0.dtype
-    n_joints = 2 * model.n_sections
-    dt_ = jnp.asarray(dt, dtype)
-    tau_fn = as_input_function(inputs, n_joints, dt, dtype, t0)
+def _packed(y):
+    """The state as one array `(4N,)`."""
+    return jnp.stack(y) if isinstance(y, list) else y
 
-    # Reverse mode keeps only each step's carry and recomputes the step's internals: a few
-    # dozen bytes per step, and a far smaller program to compile than checkpointing whole
-    # save intervals (measured: 3x faster compile and 1.7x faster gradient on PCC(1)).
+
+def rollout(
+    model, params, y0, tau_fn, *, dt, n_saves, save_every=1, n_sub=1, t0=0.0, solver="rk4",
+    batched=False, scan_stages=False,
+):  # fmt: skip
+    """The rollout engine: every simulation in jaxsoft (`simulate`, `simulate_in_chunks`,
+    the fit's segments and open-loop predictions, Monte-Carlo) steps through here.
+
+    From the packed state `y0 = [q, qd]` `(4N,)` at time `t0`, take `n_saves * save_every`
+    steps of `dt` s, each split into `n_sub` sub-steps of the `solver` (a Python int, or a
+    traced integer: one compiled program for any count, forward mode only), with
+    generalized forces `tau_fn(t, q, qd)` (see `jaxsoft.inputs`).
+
+    - `batched`: carry the state as 4N scalars (the layout for `jax.vmap`, see `simulate`);
+    - `scan_stages`: RK4's stages as a scan (one copy of the dynamics: faster compile, for
+      forward-only rollouts, see `rk4_step`).
+
+    One failure policy: after every step the state must satisfy `|y| <= DIVERGENCE_BOUND`
+    (which also rejects NaN and inf) and positive section lengths; the first step that
+    does not sets `Status` (`code`, `step`, `time` at its end) and every later state is NaN.
+    Each step is checkpointed (`jax.checkpoint`): reverse mode stores one state per step.
+
+    **Returns:** `(ys, status)`: the packed states `(n_saves + 1, 4N)` at `t0 + i save_every dt`.
+    """
+    solver_step = SOLVERS[solver]
+    dtype = y0.dtype
+    n = model.n_sections
+    dt = jnp.asarray(dt, dtype)
+    t0 = jnp.asarray(t0, dtype)
+    static_sub = isinstance(n_sub, int)
+    h = dt / n_sub if static_sub else dt / jnp.asarray(n_sub, jnp.int32).astype(dtype)
+    options = {"scan_stages": True} if scan_stages else {}
+
+    def substep(t_step, i, y):
+        return solver_step(model, params, y, t_step + i.astype(dtype) * h, h, tau_fn, **options)
+
     @jax.checkpoint
     def step(carry, k):
         y, code, fail_step = carry
-        t = t0 + k.astype(dtype) * dt_
-        y_new = solver_step(model, params, y, t, dt_, tau_fn)
+        t_step = t0 + k.astype(dtype) * dt
+        if static_sub and n_sub == 1:
+            y_new = substep(t_step, jnp.asarray(0, jnp.int32), y)
+        else:
+            y_new = jax.lax.fori_loop(0, n_sub, lambda i, y_: substep(t_step, i, y_), y)
         packed = _packed(y_new)
         new_code = jnp.where(
             ~jnp.all(jnp.abs(packed) <= DIVERGENCE_BOUND),  # also catches NaN and inf
             NONFINITE,
-            jnp.where(jnp.any(packed[: model.n_sections] <= 0), NONPOSITIVE_LENGTH, OK),
+            jnp.where(jnp.any(packed[:n] <= 0), NONPOSITIVE_LENGTH, OK),
         )
         failed_now = (code == OK) & (new_code != OK)
         code = jnp.where(code == OK, new_code, code)
@@ -276,21 +262,26 @@ def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver, 
         carry, _ = jax.lax.scan(step, carry, ks)
         return carry, _packed(carry[0])
 
-    y0 = jnp.concatenate([q0, qd0])
-    y_init = [y0[j] for j in range(2 * n_joints)] if batched else y0
+    y_init = [y0[j] for j in range(4 * n)] if batched else y0
     init = (y_init, jnp.asarray(OK, jnp.int32), jnp.asarray(-1, jnp.int32))
     (_, code, fail_step), ys = jax.lax.scan(save_interval, init, jnp.arange(n_saves, dtype=jnp.int32))
-    ys = jnp.concatenate([y0[None], ys])
-    t = t0 + jnp.arange(n_saves + 1, dtype=dtype) * (dt_ * save_every)
+    fail_time = jnp.where(code == OK, jnp.nan, t0 + (fail_step + 1).astype(dtype) * dt)
+    return jnp.concatenate([y0[None], ys]), Status(code, fail_step, fail_time)
+
+
+def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver, batched=False):
+    """`simulate` on checked arguments: the engine, then the saved samples as a `Trajectory`."""
+    _, n_saves = _step_count(dt, t1, save_every)
+    dtype = q0.dtype
+    n_joints = 2 * model.n_sections
+    tau_fn = as_input_function(inputs, n_joints, dt, dtype, t0)
+    ys, status = rollout(
+        model, params, jnp.concatenate([q0, qd0]), tau_fn, dt=dt, n_saves=n_saves,
+        save_every=save_every, t0=t0, solver=solver, batched=batched,
+    )  # fmt: skip
+    t = t0 + jnp.arange(n_saves + 1, dtype=dtype) * (jnp.asarray(dt, dtype) * save_every)
     q, qd = ys[:, :n_joints], ys[:, n_joints:]
-    tau = jax.vmap(tau_fn)(t, q, qd)
-    fail_time = jnp.where(code == OK, jnp.nan, t0 + (fail_step + 1).astype(dtype) * dt_)
-    return Trajectory(t=t, q=q, qd=qd, tau=tau, status=Status(code, fail_step, fail_time))
-
-
-def _packed(y):
-    """The state as one array `(4N,)`."""
-    return jnp.stack(y) if isinstance(y, list) else y
+    return Trajectory(t=t, q=q, qd=qd, tau=jax.vmap(tau_fn)(t, q, qd), status=status)
 
 
 _STATIC = ("model", "dt", "t1", "save_every", "solver", "batched")
@@ -366,42 +357,3 @@ def simulate_in_chunks(
                 [fields[name], jnp.full((missing, fields[name].shape[1]), jnp.nan, dtype)]
             )
     return Trajectory(status=status, **fields)
-
-
-def stiffness_matrix(model, params, q):
-    """Hessian of the potential energy at `q`, shape `(2N, 2N)` (forward over forward mode,
-    which compiles faster than `jax.hessian`'s forward over reverse)."""
-    return jax.jacfwd(jax.jacfwd(lambda q_: model.potential_energy(params, q_)))(q)
-
-
-def fastest_mode(model, params, q):
-    """Largest natural angular frequency (rad/s) of the arm linearised at `q`
-    (from `M^{-1} K`, damping ignored)."""
-    return _natural_frequency(
-        jnp.linalg.solve(model.mass_matrix(params, q), stiffness_matrix(model, params, q))
-    )
-
-
-def _natural_frequency(MK):
-    return jnp.sqrt(jnp.max(jnp.abs(jnp.linalg.eigvals(MK))))
-
-
-def fastest_mode_and_rate(model, params, q):
-    """`(omega, rate)` at `q`: `fastest_mode`, and the largest |eigenvalue| (1/s) of the
-    dynamics linearised at rest there with damping, `x' = [[0, I], [-M^-1 K, -M^-1 D]] x`.
-    Without damping they are equal; a heavily damped light joint makes `rate` larger,
-    and RK4 is stable only for `rate dt` below about 2.8."""
-    n = q.shape[0]
-    M = model.mass_matrix(params, q)
-    K = stiffness_matrix(model, params, q)
-    D = jnp.diag(jnp.broadcast_to(params.damping, (n,)).astype(q.dtype))
-    MK, MD = jnp.split(jnp.linalg.solve(M, jnp.concatenate([K, D], axis=1)), 2, axis=1)
-    omega = _natural_frequency(MK)
-    A = jnp.block([[jnp.zeros((n, n), q.dtype), jnp.eye(n, dtype=q.dtype)], [-MK, -MD]])
-    return omega, jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
-
-
-def stable_dt(model, params, q, omega_dt=0.5):
-    """A step with `omega_max dt = omega_dt` at `q` (RK4 is stable below about 2.8;
-    0.5 keeps its error small). Outside jit; returns a Python float in s."""
-    return float(omega_dt / fastest_mode(model, params, jnp.asarray(q)))

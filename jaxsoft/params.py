@@ -20,6 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 
 _FIELDS = ("mass", "kb", "ke", "rest_length", "damping", "gravity")
+# Entries of each field per section (`gravity` is one scalar): the one place that says so.
+_PER_SECTION = {"mass": 1, "kb": 1, "ke": 1, "rest_length": 1, "damping": 2}
 
 PAPER_REST_LENGTH = (0.35, 0.35, 0.40)
 
@@ -48,14 +50,9 @@ class Params:
 
     def __init__(self, mass, kb, ke, rest_length, damping=0.0, gravity=9.81):
         n = _infer_sections(mass=mass, kb=kb, ke=ke, rest_length=rest_length)
-        values = {
-            "mass": _per(mass, (n,), "mass"),
-            "kb": _per(kb, (n,), "kb"),
-            "ke": _per(ke, (n,), "ke"),
-            "rest_length": _per(rest_length, (n,), "rest_length"),
-            "damping": _per(damping, (2 * n,), "damping"),
-            "gravity": _per(gravity, (), "gravity"),
-        }
+        given = dict(mass=mass, kb=kb, ke=ke, rest_length=rest_length, damping=damping)
+        values = {name: _per(value, (field_size(name, n),), name) for name, value in given.items()}
+        values["gravity"] = _per(gravity, (), "gravity")
         _check_values(values)
         for name, value in values.items():
             object.__setattr__(self, name, value)
@@ -96,6 +93,13 @@ class Params:
 
     def astype(self, dtype) -> "Params":
         return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), self)
+
+
+def field_size(name, n_sections):
+    """Entries of the `Params` field `name` for `n_sections` sections (2N for `damping`)."""
+    if name == "gravity":
+        return 1
+    return _PER_SECTION[name] * n_sections
 
 
 def _paper_rest_length(n_sections):

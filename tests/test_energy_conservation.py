@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import jaxsoft
-from jaxsoft.integrate import fastest_mode
+from jaxsoft.models.analysis import fastest_mode
 
 T1 = 10.0
 MODEL = jaxsoft.PCC(n_sections=3)

@@ -15,10 +15,12 @@ import numpy as np
 import pytest
 
 from jaxsoft import PCC, InputTable, Params, simulate
-from jaxsoft.identify import output_error
-from jaxsoft.identify.compile_ahead import CompileAhead
+from jaxsoft.identify import gauss_newton, output_error
+from jaxsoft.identify.compile_ahead import CompileAhead, submit_fit_programs
 from jaxsoft.identify.parameterization import FreeSet
-from jaxsoft.integrate import fastest_mode_and_rate
+from jaxsoft.identify.problem import Problem
+from jaxsoft.identify.segments import make_segments
+from jaxsoft.models.analysis import fastest_mode_and_rate
 
 MODEL = PCC(2)
 PARAMS = Params(mass=[0.3, 0.2], kb=[0.5, 0.3], ke=[400.0, 300.0], rest_length=[0.3, 0.25], damping=0.001)
@@ -38,7 +40,14 @@ def segments(n_segments=3, length=6, seed=0):
     assert bool(traj.ok), traj.message()
     q = np.asarray(traj.q) * (1.0 + 0.01 * rng.normal(size=(T, 4)))
     log = type("Log", (), {"t": t, "q": q, "tau": tau, "dt": DT})()
-    return output_error.make_segments([log], length, [np.full(4, 0.01)], window_s=0.07)
+    return make_segments([log], length, [np.full(4, 0.01)], window_s=0.07)
+
+
+def problem_of(seg, free):
+    """The `Problem` of `seg` with `free` fields, no priors or bounds."""
+    nan = jnp.full(free.size, jnp.nan)
+    inf = jnp.full(free.size, jnp.inf)
+    return Problem(seg, PARAMS, nan, nan, -inf, inf, model=MODEL, free=free)
 
 
 @pytest.mark.parametrize("batched", [True, False])
@@ -46,7 +55,9 @@ def test_rollout_with_substeps_matches_simulate(batched):
     seg = segments()
     y0, tau, n_sub = seg.y0[0], seg.tau[0], 3
     t = np.arange(tau.shape[0]) * DT
-    ours = jax.jit(output_error.rollout, static_argnums=(0, 6))(MODEL, PARAMS, y0, tau, seg.dt, n_sub, batched)
+    rollout = jax.jit(output_error.simulated_joints, static_argnums=(0, 6))
+    ours, status = rollout(MODEL, PARAMS, y0, tau, seg.dt, n_sub, batched)
+    assert int(status.code) == 0
     table = InputTable(jnp.asarray(t), tau, interpolation="linear")
     ref = simulate(MODEL, PARAMS, y0[:4], y0[4:], table, dt=DT / n_sub, t1=t[-1], save_every=n_sub)
     assert ref.q.shape == ours.shape and bool(ref.ok)
@@ -68,18 +79,19 @@ def test_background_compile_serves_every_substep_count():
     seg = segments(seed=1)
     free = FreeSet(("kb", "ke"), 2)
     theta = jnp.log(jnp.concatenate([PARAMS.kb, PARAMS.ke]))
+    problem = problem_of(seg, free)
     compiles = backend_compiles("normal_equations")
     with CompileAhead() as ahead:
-        output_error.compile_ahead(ahead, MODEL, free, True, "fd", theta, seg.y0, seg, PARAMS, [])
+        submit_fit_programs(ahead, problem, "fd", theta, seg.y0, [])
         ahead.wait("blocks")
     assert len(compiles) == 1
     results = [
-        output_error.normal_equations(MODEL, free, True, "fd", theta, seg.y0, seg, PARAMS, np.int32(n))
+        gauss_newton.evaluator(problem.with_substeps(n), problem, jnp.asarray, "fd")(theta, seg.y0)
         for n in (1, 2, 4)
     ]
     assert len(compiles) == 1, "a call after the background compile, or another n_sub, compiled again"
     # More sub-steps converge: the rollouts differ, but less and less.
-    r1, r2, r4 = (np.asarray(r["r"]) for r in results)
+    r1, r2, r4 = (np.asarray(r.r) for r in results)
     assert 0 < np.max(np.abs(r4 - r2)) < np.max(np.abs(r2 - r1))
 
 
@@ -88,23 +100,25 @@ import json, sys
 import jax, jax.numpy as jnp, numpy as np
 jax.config.update("jax_enable_x64", True)
 sys.path.insert(0, {tests!r})
-from test_fit_programs import MODEL, PARAMS, segments
-from jaxsoft.identify import output_error
+import dataclasses
+from test_fit_programs import problem_of, segments
+from jaxsoft.identify import gauss_newton
 from jaxsoft.identify.parameterization import FreeSet
-from jaxsoft.integrate import fastest_mode_and_rate
+from jaxsoft.identify.segments import spread_over_devices
 seg = segments(n_segments=4, length=5, seed=2)
-free = FreeSet(("kb", "ke"), 2)
-theta = jnp.log(jnp.concatenate([PARAMS.kb, PARAMS.ke]))
+problem = problem_of(seg, FreeSet(("kb", "ke"), 2)).with_substeps(2)
+theta = jnp.log(jnp.concatenate([problem.base.kb, problem.base.ke]))
 y0 = np.asarray(seg.y0) + 1e-3
-one = output_error.normal_equations(MODEL, free, True, "fd", theta, jnp.asarray(y0), seg, PARAMS, np.int32(2))
-spread, place = output_error.spread_over_devices(seg)
-many = output_error.normal_equations(MODEL, free, True, "fd", theta, place(y0), spread, PARAMS, np.int32(2))
-many = output_error.unpadded(many, 4)
+one = gauss_newton.evaluator(problem, problem, jnp.asarray, "fd")(theta, y0)
+spread, place = spread_over_devices(seg)
+many = gauss_newton.evaluator(problem, dataclasses.replace(problem, segments=spread), place, "fd")(theta, y0)
+keys = [f.name for f in dataclasses.fields(one)]
 print(json.dumps({{"devices": len(jax.devices()), "padded": int(spread.q.shape[0]),
                    "shards": len(spread.q.sharding.device_set),
-                   "diff": {{k: float(np.max(np.abs(np.asarray(many[k]) - np.asarray(one[k])))) for k in one}},
-                   "shapes_equal": all(np.shape(many[k]) == np.shape(one[k]) for k in one),
-                   "scale": {{k: float(np.max(np.abs(np.asarray(one[k])))) for k in one}}}}))
+                   "diff": {{k: float(np.max(np.abs(np.asarray(getattr(many, k)) - np.asarray(getattr(one, k)))))
+                            for k in keys}},
+                   "shapes_equal": all(np.shape(getattr(many, k)) == np.shape(getattr(one, k)) for k in keys),
+                   "scale": {{k: float(np.max(np.abs(np.asarray(getattr(one, k))))) for k in keys}}}}))
 """
 
 
@@ -147,8 +161,8 @@ def test_substeps_keep_heavily_damped_rollouts_stable():
     log = type("Log", (), {"t": np.arange(18) * DT, "q": np.asarray(seg.q).reshape(-1, 4), "dt": DT})()
     n_sub, omega = output_error.substeps(MODEL, heavy, [log])
     assert n_sub > 5 * math.ceil(omega * DT / 0.5)  # set by the damping, not by omega
-    go = jax.jit(output_error.rollout, static_argnums=(0,))
-    stable = go(MODEL, heavy, seg.y0[0], seg.tau[0], seg.dt, n_sub)
-    assert bool(jnp.all(jnp.isfinite(stable)))
-    unstable = go(MODEL, heavy, seg.y0[0], seg.tau[0], seg.dt, math.ceil(omega * DT / 0.5))
-    assert not bool(jnp.all(jnp.isfinite(unstable)))
+    go = jax.jit(output_error.simulated_joints, static_argnums=(0,))
+    stable, status = go(MODEL, heavy, seg.y0[0], seg.tau[0], seg.dt, n_sub)
+    assert bool(jnp.all(jnp.isfinite(stable))) and int(status.code) == 0
+    unstable, status = go(MODEL, heavy, seg.y0[0], seg.tau[0], seg.dt, math.ceil(omega * DT / 0.5))
+    assert not bool(jnp.all(jnp.isfinite(unstable))) and int(status.code) != 0

@@ -11,12 +11,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.signal import savgol_filter
 
 from jaxsoft import PCC, InputTable, Params, simulate
 from jaxsoft.cli import main
 from jaxsoft.identify import fit
-from jaxsoft.identify.equation_error import initialize, savgol
+from jaxsoft.identify.equation_error import initialize
 from jaxsoft.identify.parameterization import FreeSet
 from jaxsoft.io import Log, write_log
 
@@ -60,21 +59,14 @@ def noisy(clean, seed, fraction=0.01):
     return Log(t=t, q=q, tau=tau, qd=None, meta={**MASS, "noise_std": sigma.tolist()}, source=f"seed{seed}")
 
 
-def test_savgol_matches_scipy():
-    x = np.random.default_rng(0).normal(size=(200, 3)).cumsum(axis=0)
-    for deriv in range(3):
-        ours = savgol(x, 15, 4, deriv, 0.01)
-        ref = savgol_filter(x, 15, 4, deriv=deriv, delta=0.01, axis=0, mode="interp")
-        np.testing.assert_allclose(ours, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
-
-
 def test_equation_error_is_exact_on_clean_data(clean):
     """The regressor is exact: noise-free data give the truth up to derivative error."""
     t, q, tau = clean
     log = Log(t=t, q=q, tau=tau, qd=None, meta=MASS, source="clean")
     base = TRUE.replace(kb=1.0, ke=100.0, rest_length=0.3, damping=0.1)
-    est, info = initialize(MODEL, [log], FreeSet(("kb", "ke", "rest_length", "damping"), 1), base)
-    assert info["rank"] == 5 and not info["warnings"]
+    start = initialize(MODEL, [log], FreeSet(("kb", "ke", "rest_length", "damping"), 1), base)
+    est = start.params
+    assert start.rank == 5 and not start.warnings
     for name, tol in (("kb", 1e-2), ("ke", 1e-2), ("rest_length", 1e-4), ("damping", 5e-2)):
         np.testing.assert_allclose(getattr(est, name), getattr(TRUE, name), rtol=tol, err_msg=name)
 

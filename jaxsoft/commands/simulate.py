@@ -103,7 +103,7 @@ def _signals(specs, n_sections):
 def _table(table, base, n_sections):
     import numpy as np
 
-    from jaxsoft.integrate import InputTable
+    from jaxsoft.inputs import InputTable
 
     _check_keys(table, {"interpolation"}, "[inputs]", {"kind", "file"})
     path = base / table["file"]
@@ -234,7 +234,8 @@ def run(args) -> int:
 
     from jaxsoft import io, plot
     from jaxsoft.control import tracking_error
-    from jaxsoft.integrate import NONFINITE, fastest_mode_and_rate, simulate_in_chunks
+    from jaxsoft.integrate import NONFINITE, simulate_in_chunks
+    from jaxsoft.models.analysis import fastest_mode_and_rate
     from jaxsoft.params import _FIELDS
 
     config_path = Path(args.config)

@@ -8,7 +8,14 @@ dtypes finds the executable in JAX's cache.
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from concurrent.futures import ThreadPoolExecutor
+
+import jax
+import numpy as np
+
+from jaxsoft.identify import gauss_newton, output_error
 
 
 class CompileAhead:
@@ -41,3 +48,24 @@ class CompileAhead:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_s=0.05):
+    """Start compiling, on `ahead`, what a Levenberg-Marquardt fit calls: the Gauss-Newton
+    blocks of `spread` (the problem as `gauss_newton.evaluator` calls it; job `"blocks"`),
+    the probe of `output_error.substeps` (`"probe"`) and the open loops of `logs`
+    (`"open_loop"` + log length). `log_params` `(P,)`, `states` `(S, 4N)` as placed for the
+    later calls: only their shapes, dtypes and shardings matter."""
+    # Shapes only (no device placement), like the host arrays of the later calls; the
+    # segments and states keep their sharding.
+    abstract = functools.partial(jax.eval_shape, lambda *x: x)
+    on_devices, log_params, states = abstract(dataclasses.replace(spread, n_sub=1), log_params, states)
+    # The longest compile first; the sub-step count is a runtime value, any one serves.
+    ahead.submit("blocks", gauss_newton.normal_equations, on_devices, method, log_params, states, np.int32(1))
+    (params,) = abstract(spread.free.unpack(np.zeros(log_params.shape, log_params.dtype), spread.base))
+    ahead.submit(
+        "probe", output_error._probe, spread.model, params, *abstract(np.zeros(states.shape[-1] // 2))
+    )
+    for log in logs:
+        arguments = abstract(*output_error.open_loop_arguments(log, 1, window_s))
+        ahead.submit(f"open_loop{log.t.shape[0]}", output_error.open_loop, spread.model, params, *arguments)

@@ -8,6 +8,7 @@ numerically differentiated `qdd` biases the estimate: it is a starting point.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -15,69 +16,31 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.identify.parameterization import field_size
+from jaxsoft.identify.smoothing import savgol, smoothed_states, smoothing_window
+from jaxsoft.params import Params, field_size
 
 MAX_ROWS = 2000  # samples used per fit (evenly strided): enough for a starting point
+LINEAR = ("mass", "kb", "ke", "damping")  # fields the equations are linear in (with c = ke d*)
 
 
-def savgol_coefficients(window, order, deriv=0, dt=1.0, position=0):
-    """Weights `(window,)` of the Savitzky-Golay filter: the `deriv`-th derivative at
-    offset `position` (samples from the window's centre) of the least-squares polynomial
-    of degree `order` through `window` samples spaced `dt`."""
-    half = window // 2
-    x = np.arange(-half, half + 1, dtype=float)
-    vandermonde = x[:, None] ** np.arange(order + 1)[None, :]
-    fit = np.linalg.pinv(vandermonde)  # (order + 1, window): samples -> coefficients
-    powers = np.arange(order + 1)
-    factor = np.array([math.perm(k, deriv) if k >= deriv else 0 for k in powers], dtype=float)
-    at = factor * float(position) ** np.maximum(powers - deriv, 0)
-    return (at @ fit) / dt**deriv
+@dataclasses.dataclass(frozen=True)
+class InitialEstimate:
+    """The equation-error start: `params` (`base` with the free fields estimated where
+    positive and determined), `rank` and `n_unknowns` of the regressor, its `condition`
+    number, the `rows` (samples) used, and `warnings`."""
 
+    params: Params
+    rank: int
+    n_unknowns: int
+    condition: float
+    rows: int
+    warnings: list
 
-def savgol(x, window, order, deriv=0, dt=1.0):
-    """Savitzky-Golay smoothing or derivative of `x` `(T, C)` along time, same shape.
-
-    Interior samples use the centred filter; the first and last `window // 2` samples
-    evaluate the polynomial fitted to the first (last) window (scipy's `mode="interp"`).
-    """
-    x = np.asarray(x, dtype=float)
-    if window % 2 == 0 or window <= order or x.shape[0] < window:
-        raise ValueError(
-            f"Savitzky-Golay: need an odd window > order {order} and <= {x.shape[0]} samples, got {window}"
-        )
-    half = window // 2
-    windows = np.lib.stride_tricks.sliding_window_view(x, window, axis=0)  # (T - 2 half, C, window)
-    out = np.empty_like(x)
-    out[half:-half] = windows @ savgol_coefficients(window, order, deriv, dt)
-    for j in range(half):
-        out[j] = x[:window].T @ savgol_coefficients(window, order, deriv, dt, position=j - half)
-        out[-half + j] = x[-window:].T @ savgol_coefficients(window, order, deriv, dt, position=j + 1)
-    return out
-
-
-def smoothing_window(dt, window_s):
-    """Odd window (samples) spanning about `window_s` seconds, at least 7."""
-    window = max(7, round(window_s / dt))
-    return window + 1 - window % 2
-
-
-def smoothed_states(q, dt, window_s=0.05, order=4):
-    """`(q, qd, qdd)` smoothed and differentiated, each `(T, 2N)`."""
-    window = smoothing_window(dt, window_s)
-    window = min(window, q.shape[0] - 1 + q.shape[0] % 2)
-    order = min(order, window - 2)
-    return tuple(savgol(q, window, order, deriv, dt) for deriv in range(3))
-
-
-def estimate_noise(q, dt, window_s=0.05, order=4):
-    """Per-channel noise std `(2N,)` from the residual of Savitzky-Golay smoothing
-    (divided by `sqrt(1 - c_0)`, the share of white noise the smoother leaves)."""
-    window = smoothing_window(dt, window_s)
-    order = min(order, window - 2)
-    smooth = savgol(q, window, order, 0, dt)
-    half = window // 2
-    centre = savgol_coefficients(window, order)[half]
-    return np.std((q - smooth)[half:-half], axis=0) / np.sqrt(1.0 - centre)
+    def summary(self):
+        """JSON-ready dict of the diagnostics (without the estimate)."""
+        return {
+            "rank": self.rank, "n_unknowns": self.n_unknowns, "condition": self.condition, "rows": self.rows,
+        }  # fmt: skip
 
 
 @functools.partial(jax.jit, static_argnums=0)
@@ -86,19 +49,18 @@ def _regressors(model, base, q, qd, qdd):
     n = model.n_sections
 
     def equations(lin, rest, q_, qd_, qdd_):
-        mass, kb, ke, damping = jnp.split(lin, np.cumsum([n, n, n]))
-        p = jax.tree_util.tree_unflatten(
-            jax.tree_util.tree_structure(base), [mass, kb, ke, rest, damping, base.gravity]
-        )
+        p = base.replace(rest_length=rest, **dict(zip(LINEAR, jnp.split(lin, _offsets(n)))))
         M, N = model.dynamics_terms(p, q_, qd_)
         return M @ qdd_ + N
 
-    lin0 = jnp.concatenate([base.mass, base.kb, base.ke, base.damping])
+    lin0 = jnp.concatenate([getattr(base, name) for name in LINEAR])
 
     def one(q_, qd_, qdd_):
         zero_rest = jnp.zeros(n, q_.dtype)
         phi1 = jax.jacfwd(equations)(lin0, zero_rest, q_, qd_, qdd_)
-        unit = jnp.concatenate([base.mass, base.kb, jnp.ones(n, q_.dtype), base.damping])
+        unit = jnp.concatenate(
+            [jnp.ones(n, q_.dtype) if name == "ke" else getattr(base, name) for name in LINEAR]
+        )
         # d(equations)/d(d*) at ke = 1 is the column of c = ke d* (the extension force is ke d - c).
         phic = jax.jacfwd(equations, argnums=1)(unit, zero_rest, q_, qd_, qdd_)
         return phi1, phic
@@ -106,13 +68,16 @@ def _regressors(model, base, q, qd, qdd):
     return jax.vmap(one)(q, qd, qdd)
 
 
+def _offsets(n):
+    """Where each `LINEAR` field's entries start in the regressor (after the first)."""
+    return np.cumsum([field_size(name, n) for name in LINEAR[:-1]])
+
+
 def initialize(model, logs, free, base, window_s=0.05):
     """Equation-error estimate of the free fields.
 
     **Arguments:** `model`; `logs`: list of `Log`; `free`: a `FreeSet`; `base`: `Params`
-    holding the fixed values (and fallbacks). **Returns:** `(params, info)`: `base` with
-    the free fields replaced where the estimate is positive and determined, and `info`
-    (`rank`, `condition`, `warnings` list, `rows`).
+    holding the fixed values (and fallbacks). **Returns:** an `InitialEstimate`.
     """
     n = model.n_sections
     blocks_y, blocks_1, blocks_c = [], [], []
@@ -132,16 +97,8 @@ def initialize(model, logs, free, base, window_s=0.05):
     y = np.concatenate(blocks_y)  # (S, 2N)
     phi1 = np.concatenate(blocks_1)  # (S, 2N, 5N)
     phic = np.concatenate(blocks_c)  # (S, 2N, N)
-    groups = {
-        "mass": phi1[..., :n],
-        "kb": phi1[..., n : 2 * n],
-        "ke": phi1[..., 2 * n : 3 * n],
-        "damping": phi1[..., 3 * n :],
-    }
-    known = {
-        name: np.asarray(getattr(base, name), dtype=float)
-        for name in ("mass", "kb", "ke", "rest_length", "damping")
-    }
+    groups = dict(zip(LINEAR, np.split(phi1, _offsets(n), axis=-1)))
+    known = {name: np.asarray(getattr(base, name), dtype=float) for name in groups | {"rest_length": None}}
     free_names = set(free.names)
     columns, labels, rhs = [], [], y.copy()
     for name in ("mass", "kb", "damping"):
@@ -202,12 +159,11 @@ def initialize(model, logs, free, base, window_s=0.05):
                 f"starting from {known[name][bad]} instead"
             )
             values[name][bad] = known[name][bad]
-    params = base.replace(**{name: values[name] for name in free.names})
-    info = {
-        "rank": rank,
-        "n_unknowns": len(columns),
-        "condition": float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
-        "rows": int(y.shape[0]),
-        "warnings": warnings,
-    }
-    return params, info
+    return InitialEstimate(
+        params=base.replace(**{name: values[name] for name in free.names}),
+        rank=rank,
+        n_unknowns=len(columns),
+        condition=float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
+        rows=int(y.shape[0]),
+        warnings=warnings,
+    )

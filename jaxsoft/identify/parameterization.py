@@ -1,21 +1,19 @@
-"""Which parameters are fitted, and their log-space vector (positivity by construction)."""
+"""Which parameters are fitted, and their log-space vector (positivity by construction).
+
+The layout of the vector is derived from `Params`' fields (`jaxsoft.params.field_size`):
+each free field with all its entries, in the order the fit names them.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.params import Params
+from jaxsoft.params import _FIELDS, Params, field_size
 
-FITTABLE = ("mass", "kb", "ke", "rest_length", "damping")
-
-
-def field_size(name, n_sections):
-    """Entries of a `Params` field: 2N for `damping`, N otherwise."""
-    return 2 * n_sections if name == "damping" else n_sections
+FITTABLE = tuple(name for name in _FIELDS if name != "gravity")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,12 +60,11 @@ class FreeSet:
 
     def unpack(self, theta, base):
         """`base` with the free fields set to `exp(theta)` (traceable under jit)."""
-        leaves, treedef = jax.tree_util.tree_flatten(base)
-        fields = dict(zip(("mass", "kb", "ke", "rest_length", "damping", "gravity"), leaves))
-        for name, part in self.slices().items():
-            fields[name] = jnp.exp(theta[part])
-        order = ("mass", "kb", "ke", "rest_length", "damping", "gravity")
-        return jax.tree_util.tree_unflatten(treedef, [fields[name] for name in order])
+        return base.replace(**{name: jnp.exp(theta[part]) for name, part in self.slices().items()})
+
+    def split(self, values):
+        """`{name: values[slice]}` of a per-entry array `(size,)` (e.g. standard errors)."""
+        return {name: np.asarray(values)[part] for name, part in self.slices().items()}
 
 
 def as_params(value, template):
@@ -77,7 +74,7 @@ def as_params(value, template):
     if isinstance(value, Params):
         return value
     if isinstance(value, dict):
-        unknown = set(value) - set(FITTABLE) - {"gravity"}
+        unknown = set(value) - set(_FIELDS)
         if unknown:
             raise ValueError(f"unknown parameter names {sorted(unknown)}; expected fields of Params")
         return template.replace(**value)

@@ -14,8 +14,8 @@ def output_names(result):
     """File names `write_outputs` creates for `result`."""
     names = ["params.json", "metrics.json", "loss.png"]
     for i, trace in enumerate(result.traces):
-        names.append(f"{trace['kind']}_{i}.png")
-        if trace["kind"] == "fit":
+        names.append(f"{trace.kind}_{i}.png")
+        if trace.kind == "fit":
             names.append(f"residuals_{i}.png")
     return names
 
@@ -58,26 +58,26 @@ def write_outputs(result, out, force=False, plot=True):
     write_atomic(out / "loss.png", plots.loss_png(result.history), force=force)
     written.append(out / "loss.png")
     for i, trace in enumerate(result.traces):
-        name = Path(trace["log"]).name
+        name = Path(trace.log).name
         title = {
             "fit": "multiple-shooting fit",
             "open_loop": "open-loop prediction",
             "holdout": "held-out prediction",
             "validation": "validation (open loop)",
-        }[trace["kind"]]
-        path = out / f"{trace['kind']}_{i}.png"
+        }[trace.kind]
+        path = out / f"{trace.kind}_{i}.png"
         write_atomic(
             path,
-            plots.trajectories_png(trace["t"], trace["measured"], trace["simulated"], f"{title}: {name}"),
+            plots.trajectories_png(trace.t, trace.measured, trace.simulated, f"{title}: {name}"),
             force=force,
         )
         written.append(path)
-        if trace["kind"] == "fit":
+        if trace.kind == "fit":
             path = out / f"residuals_{i}.png"
-            residual = trace["measured"] - trace["simulated"]
+            residual = trace.measured - trace.simulated
             write_atomic(
                 path,
-                plots.residuals_png(trace["t"], residual, trace["noise_std"], f"residuals: {name}"),
+                plots.residuals_png(trace.t, residual, trace.noise_std, f"residuals: {name}"),
                 force=force,
             )
             written.append(path)

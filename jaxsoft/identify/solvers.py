@@ -1,8 +1,12 @@
-"""Levenberg-Marquardt over (parameters, segment initial states), numpy outer loop.
+"""Solvers of the identification problem, each returning a `Solution`.
 
-The jitted `normal_equations` returns Gauss-Newton blocks; the states of different
-segments do not interact, so the system is a bordered block-diagonal one, solved here
-densely (a few hundred unknowns). Priors add Gaussian residuals on the physical values.
+- `levenberg_marquardt`: over (log-parameters, segment initial states), a numpy outer loop
+  around the jitted Gauss-Newton blocks (`gauss_newton.normal_equations`). The states of
+  different segments do not interact, so the system is bordered block-diagonal, solved
+  densely (a few hundred unknowns). The default: few iterations on least squares.
+- `minimize_optax`: any optax optimizer on `problem.loss` with reverse-mode gradients, for
+  problems where a dense Jacobian does not scale (many logs, many free parameters) and for
+  non-quadratic losses. Bounds are kept by projection.
 """
 
 from __future__ import annotations
@@ -10,46 +14,46 @@ from __future__ import annotations
 import dataclasses
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+from jaxsoft.identify.problem import Variables, loss, prior_residuals
 
 
 @dataclasses.dataclass
-class Problem:
-    """What the solver needs: `blocks(theta, y0) -> dict` (see `normal_equations`; its
-    `cost` is inf if a rollout fails), `prior_mean`, `prior_std` `(P,)` on `exp(theta)`
-    (NaN where none), `lower`, `upper` `(P,)` bounds on theta."""
+class Solution:
+    """A solver's outcome: `variables` (`Variables`, numpy), `cost`, `history` (cost per
+    accepted iterate, the start first), `iterations`, `converged`, `message`, `seconds`."""
 
-    blocks: object
-    free_states: bool
-    prior_mean: np.ndarray
-    prior_std: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
+    variables: Variables
+    cost: float
+    history: list
+    iterations: int
+    converged: bool
+    message: str
+    seconds: float
 
 
-def prior_terms(problem, theta):
-    """`(cost, gradient, Hessian)` of the prior residuals `(exp(theta) - mean) / std`."""
-    has = np.isfinite(problem.prior_std)
-    value = np.exp(theta)
-    r = np.where(
-        has, (value - np.nan_to_num(problem.prior_mean)) / np.where(has, problem.prior_std, 1.0), 0.0
-    )
-    j = np.where(has, value / np.where(has, problem.prior_std, 1.0), 0.0)
+def prior_terms(problem, log_params):
+    """`(cost, gradient, Gauss-Newton Hessian)` of the prior residuals (numpy)."""
+    mean, std = np.asarray(problem.prior_mean), np.asarray(problem.prior_std)
+    r = np.asarray(prior_residuals(jnp.asarray(log_params), mean, std))
+    has = np.isfinite(std)
+    j = np.where(has, np.exp(log_params) / np.where(has, std, 1.0), 0.0)
     return float(r @ r), j * r, np.diag(j * j)
 
 
-def assemble(problem, blocks, theta):
-    """Dense `(H, g, cost)` of the full problem, unknowns `[theta, y0_1, y0_2, ...]`."""
-    Htt = np.asarray(blocks["Htt"]).copy()
-    gt = np.asarray(blocks["gt"]).copy()
-    cost = float(blocks["cost"])
-    pc, pg, pH = prior_terms(problem, theta)
-    Htt += pH
-    gt += pg
-    cost += pc
+def assemble(problem, blocks, log_params):
+    """Dense `(H, g, cost)` of the full problem from `NormalEquations` and the priors,
+    unknowns `[log_params, states_1, states_2, ...]` (states only if free)."""
+    pc, pg, pH = prior_terms(problem, log_params)
+    Htt = np.asarray(blocks.Htt) + pH
+    gt = np.asarray(blocks.gt) + pg
+    cost = float(blocks.cost) + pc
     if not problem.free_states:
         return Htt, gt, cost
-    Hty, Hyy, gy = (np.asarray(blocks[k]) for k in ("Hty", "Hyy", "gy"))
+    Hty, Hyy, gy = (np.asarray(x) for x in (blocks.Hty, blocks.Hyy, blocks.gy))
     S, P, Y = Hty.shape
     H = np.zeros((P + S * Y, P + S * Y))
     H[:P, :P] = Htt
@@ -61,40 +65,47 @@ def assemble(problem, blocks, theta):
     return H, np.concatenate([gt, gy.reshape(-1)]), cost
 
 
-def levenberg_marquardt(problem, theta, y0, *, max_iter=40, ftol=1e-7, xtol=1e-7, lam=1e-3, callback=None):
-    """Minimise the sum of squares from `(theta (P,), y0 (S, 4N))`.
+def _failed_start():
+    return ValueError(
+        "the simulation from the initial estimate fails (non-finite state or a length <= 0): "
+        "give a better init, or bounds"
+    )
+
+
+def levenberg_marquardt(
+    problem, blocks, start, *, max_iter=40, ftol=1e-7, xtol=1e-7, lam=1e-3, callback=None
+):
+    """Minimise `problem`'s cost from `start` (`Variables`) with the Gauss-Newton blocks
+    `blocks(log_params, states) -> NormalEquations` (`gauss_newton.evaluator`).
 
     Marquardt's scaling (`H + lam diag(H)`), lam x10 on a rejected step (a failed
     rollout counts as rejected), /10 on an accepted one. Each trial point is evaluated
-    with its Jacobian (one compiled function; an accepted trial, the usual case, needs
-    no second evaluation). Stops when the relative cost decrease falls below `ftol`,
-    the step below `xtol`, or after `max_iter`.
+    with its Jacobian (an accepted trial, the usual case, needs no second evaluation).
+    Stops when the relative cost decrease falls below `ftol`, the step below `xtol`, or
+    after `max_iter`; `callback(iteration, cost, lam, step)` after each accepted step.
 
-    **Returns:** dict `theta`, `y0`, `cost`, `history` (cost per accepted iterate),
-    `iterations`, `converged` (bool), `message`, `blocks` (at the solution), `seconds`.
+    **Returns:** `(Solution, NormalEquations at the solution)`.
     """
-    start = time.perf_counter()
-    theta = np.asarray(theta, dtype=float)
-    y0 = np.asarray(y0, dtype=float)
+    begin = time.perf_counter()
+    theta = np.asarray(start.log_params, dtype=float)
+    y0 = np.asarray(start.states, dtype=float)
     P = theta.size
-    blocks = problem.blocks(theta, y0)
-    H, g, cost = assemble(problem, blocks, theta)
+    current = blocks(theta, y0)
+    H, g, cost = assemble(problem, current, theta)
     if not np.isfinite(cost):
-        raise ValueError(
-            "the simulation from the initial estimate fails (non-finite state or a length <= 0): "
-            "give a better init, or bounds"
-        )
+        raise _failed_start()
     history = [cost]
     converged, message = False, "reached max_iter"
+    lower, upper = np.asarray(problem.lower), np.asarray(problem.upper)
     iteration = 0
     for iteration in range(1, max_iter + 1):
         diag = np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300))
         accepted = False
         while lam < 1e12:
             step = -np.linalg.solve(H + lam * np.diag(diag), g)
-            theta_new = np.clip(theta + step[:P], problem.lower, problem.upper)
+            theta_new = np.clip(theta + step[:P], lower, upper)
             y0_new = y0 + step[P:].reshape(y0.shape) if problem.free_states else y0
-            trial = problem.blocks(theta_new, y0_new)
+            trial = blocks(theta_new, y0_new)
             H_new, g_new, cost_new = assemble(problem, trial, theta_new)
             if np.isfinite(cost_new) and cost_new < cost and np.all(np.isfinite(H_new)):
                 accepted = True
@@ -105,7 +116,7 @@ def levenberg_marquardt(problem, theta, y0, *, max_iter=40, ftol=1e-7, xtol=1e-7
             break
         decrease = (cost - cost_new) / cost
         step_size = float(np.max(np.abs(theta_new - theta)))
-        theta, y0, cost, blocks, H, g = theta_new, y0_new, cost_new, trial, H_new, g_new
+        theta, y0, cost, current, H, g = theta_new, y0_new, cost_new, trial, H_new, g_new
         lam = max(lam / 10.0, 1e-12)
         history.append(cost)
         if callback is not None:
@@ -113,14 +124,85 @@ def levenberg_marquardt(problem, theta, y0, *, max_iter=40, ftol=1e-7, xtol=1e-7
         if decrease < ftol or step_size < xtol:
             converged, message = True, "converged (cost or step below tolerance)"
             break
-    return {
-        "theta": theta,
-        "y0": y0,
-        "cost": cost,
-        "history": history,
-        "iterations": iteration,
-        "converged": converged,
-        "message": message,
-        "blocks": blocks,
-        "seconds": time.perf_counter() - start,
-    }
+    solution = Solution(
+        Variables(theta, y0), cost, history, iteration, converged, message, time.perf_counter() - begin
+    )
+    return solution, current
+
+
+OPTIMIZERS = ("lbfgs", "adam")
+
+
+def make_optimizer(name, learning_rate=None):
+    """`optax.lbfgs()` (zoom line search, the default) or `optax.adam(learning_rate)`."""
+    import optax
+
+    if name == "lbfgs":
+        return optax.lbfgs()
+    if name == "adam":
+        return optax.adam(1e-2 if learning_rate is None else learning_rate)
+    raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {name!r}")
+
+
+def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9, callback=None):
+    """Minimise `loss(theta, problem)` from `start` (`Variables`) with an optax optimizer
+    (`make_optimizer` name, or an `optax.GradientTransformationExtraArgs`), reverse-mode
+    gradients, and `problem.n_sub` RK4 sub-steps. States move only if `problem.free_states`;
+    log-parameters are projected onto the bounds after each step. Stops after `max_iter`
+    steps, or when `ftol` (relative) exceeds the cost decrease of 5 steps in a row.
+
+    **Returns:** a `Solution`.
+    """
+    import optax
+
+    begin = time.perf_counter()
+    opt = make_optimizer(optimizer) if isinstance(optimizer, str) else optimizer
+    mask = Variables(jnp.ones(()), jnp.ones(()) if problem.free_states else jnp.zeros(()))
+
+    def value(theta):
+        return loss(theta, problem)
+
+    value_and_grad = optax.value_and_grad_from_state(value)
+
+    @jax.jit
+    def step(theta, state):
+        cost, grad = value_and_grad(theta, state=state)
+        grad = jax.tree_util.tree_map(lambda g, m: g * m, grad, mask)
+        updates, state = opt.update(grad, state, theta, value=cost, grad=grad, value_fn=value)
+        theta = optax.apply_updates(theta, updates)
+        theta = dataclasses.replace(
+            theta, log_params=jnp.clip(theta.log_params, problem.lower, problem.upper)
+        )
+        return theta, state, cost
+
+    theta = jax.tree_util.tree_map(jnp.asarray, start)
+    state = opt.init(theta)
+    history, best, stalled = [], (np.inf, theta), 0
+    converged, message = False, "reached max_iter"
+    iteration = 0
+    for iteration in range(1, max_iter + 1):
+        theta_next, state, cost = step(theta, state)  # cost: at theta, before the step
+        cost = float(cost)
+        if iteration == 1 and not np.isfinite(cost):
+            raise _failed_start()
+        history.append(cost)
+        if cost < best[0]:
+            small = np.isfinite(best[0]) and (best[0] - cost) < ftol * best[0]
+            best, stalled = (cost, theta), (stalled + 1 if small else 0)
+        else:
+            stalled += 1
+        if callback is not None:
+            callback(iteration, cost, float("nan"), float("nan"))
+        theta = theta_next
+        if stalled >= 5:
+            converged, message = True, "converged (cost decrease below tolerance)"
+            break
+    final = float(jax.jit(value)(theta))
+    if final < best[0]:
+        best = (final, theta)
+        history.append(final)
+    cost, theta = best
+    variables = jax.tree_util.tree_map(np.asarray, theta)
+    return Solution(
+        variables, float(cost), history, iteration, converged, message, time.perf_counter() - begin
+    )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
@@ -18,15 +20,31 @@ def reduced_information(H, n_theta):
     return Htt - Hty @ np.linalg.lstsq(Hyy, Hty.T, rcond=None)[0]
 
 
+@dataclasses.dataclass(frozen=True)
+class Uncertainty:
+    """Gauss-Newton statistics of theta = log(values), `(P,)` arrays unless noted:
+    `residual_variance` (cost / dof) and `dof`; `covariance_log`, `correlation` `(P, P)`;
+    `value`, `std_error` (delta method), `ci95_low`, `ci95_high` (exp of the log-space
+    interval); `warnings` (identifiability)."""
+
+    residual_variance: float
+    dof: int
+    covariance_log: np.ndarray
+    value: np.ndarray
+    std_error: np.ndarray
+    ci95_low: np.ndarray
+    ci95_high: np.ndarray
+    correlation: np.ndarray
+    warnings: list
+
+
 def summarize(theta, H, cost, n_residuals, labels):
     """Covariance of theta = log(values) and derived statistics.
 
     **Arguments:** `theta` `(P,)`; `H` Gauss-Newton matrix of all unknowns (theta first);
     `cost` the weighted sum of squares; `n_residuals`; `labels` `(P,)` names.
 
-    **Returns:** dict: `residual_variance` (cost / dof), `covariance_log` `(P, P)`,
-    `value`, `std_error` (delta method), `ci95_low`, `ci95_high` (exp of the log-space
-    interval), `correlation` `(P, P)`, `warnings` (identifiability).
+    **Returns:** an `Uncertainty`.
     """
     P = theta.size
     dof = max(n_residuals - H.shape[0], 1)
@@ -62,14 +80,14 @@ def summarize(theta, H, cost, n_residuals, labels):
     value = np.exp(theta)
     with np.errstate(over="ignore"):  # an undetermined entry's upper limit is inf
         high = np.exp(theta + Z95 * std_log)
-    return {
-        "residual_variance": float(variance),
-        "dof": int(dof),
-        "covariance_log": covariance_log,
-        "value": value,
-        "std_error": value * std_log,
-        "ci95_low": np.exp(theta - Z95 * std_log),
-        "ci95_high": high,
-        "correlation": correlation,
-        "warnings": warnings,
-    }
+    return Uncertainty(
+        residual_variance=float(variance),
+        dof=int(dof),
+        covariance_log=covariance_log,
+        value=value,
+        std_error=value * std_log,
+        ci95_low=np.exp(theta - Z95 * std_log),
+        ci95_high=high,
+        correlation=correlation,
+        warnings=warnings,
+    )

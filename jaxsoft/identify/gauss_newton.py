@@ -1,0 +1,117 @@
+"""Gauss-Newton blocks of the multiple-shooting problem: the residuals and their Jacobian
+with respect to the log-parameters and each segment's initial state.
+
+Segments are vmapped; each segment's Jacobian is one vmapped batch of rollouts (forward
+differences, or forward mode `jax.jvp`), so the rollout is compiled once. With a robust
+loss, residuals and Jacobian rows are scaled by `sqrt(rho'(r^2))` (iteratively
+reweighted least squares): the blocks are then those of `problem.loss`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+
+from jaxsoft.identify.problem import robust_cost, robust_weight, segment_residuals
+
+FD_STEP = 1e-6  # forward differences: relative step (theta is log-space, so relative too)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class NormalEquations:
+    """Data part of the Gauss-Newton system at one point.
+
+    `cost` (the data loss, inf if a rollout failed); `r` `(S, R)` weighted (robust-scaled)
+    residuals; `Htt` `(P, P)`, `gt` `(P,)`; with free states `Hty` `(S, P, 4N)`, `Hyy`
+    `(S, 4N, 4N)`, `gy` `(S, 4N)` (else None).
+    """
+
+    cost: jax.Array
+    r: jax.Array
+    Htt: jax.Array
+    gt: jax.Array
+    Hty: jax.Array | None = None
+    Hyy: jax.Array | None = None
+    gy: jax.Array | None = None
+
+    def first(self, n_segments):
+        """The blocks with the per-segment entries cut to the first `n_segments` (padding off)."""
+        cut = {
+            name: getattr(self, name)[:n_segments]
+            for name in ("r", "Hty", "Hyy", "gy")
+            if getattr(self, name) is not None
+        }
+        return dataclasses.replace(self, **cut)
+
+
+def _value_and_jacobian(f, x, method):
+    """`f(x)` and its Jacobian `(R, X)`: forward mode (`"jvp"`, exact) or forward
+    differences (`"fd"`, about 1e-6 relative error), each one vmapped batch of rollouts
+    (the primal included)."""
+    basis = jnp.eye(x.shape[0], dtype=x.dtype)
+    if method == "jvp":
+        r, jac = jax.vmap(lambda v: jax.jvp(f, (x,), (v,)), out_axes=(None, 0))(basis)
+        return r, jac.T
+    step = FD_STEP * jnp.maximum(1.0, jnp.abs(x))
+    points = jnp.concatenate([x[None, :], x[None, :] + basis * step[:, None]])
+    values = jax.vmap(f)(points)
+    return values[0], ((values[1:] - values[0][None, :]) / step[:, None]).T
+
+
+@functools.partial(jax.jit, static_argnums=(1,))
+def normal_equations(problem, method, log_params, states, n_sub):
+    """`NormalEquations` of `problem` at `(log_params (P,), states (S, 4N))` with `n_sub`
+    RK4 sub-steps per sample (an int32 scalar, runtime: `problem.n_sub` is not used, so
+    one compiled program serves any count); `method` `"fd"` or `"jvp"`."""
+    P = log_params.shape[0]
+    seg = problem.segments
+
+    def one(y, tau, q, w):
+        def f(x):
+            y_ = x[P:] if problem.free_states else y
+            return segment_residuals(problem, x[:P], y_, tau, q, w, n_sub)
+
+        x = jnp.concatenate([log_params, y]) if problem.free_states else log_params
+        return _value_and_jacobian(f, x, method)
+
+    r, jac = jax.vmap(one)(states, seg.tau, seg.q, seg.weight)
+    s = r**2
+    scale = jnp.sqrt(robust_weight(s, problem.robust, problem.robust_scale))
+    cost = jnp.sum(robust_cost(s, problem.robust, problem.robust_scale))
+    r, jac = r * scale, jac * scale[..., None]
+    Jt = jac[..., :P]
+    out = NormalEquations(
+        cost=cost,
+        r=r,
+        Htt=jnp.einsum("srp,srk->pk", Jt, Jt),
+        gt=jnp.einsum("srp,sr->p", Jt, r),
+    )
+    if not problem.free_states:
+        return out
+    Jy = jac[..., P:]
+    return dataclasses.replace(
+        out,
+        Hty=jnp.einsum("srp,sry->spy", Jt, Jy),
+        Hyy=jnp.einsum("srx,sry->sxy", Jy, Jy),
+        gy=jnp.einsum("sry,sr->sy", Jy, r),
+    )
+
+
+def evaluator(problem, spread, place, method):
+    """`blocks(log_params, states) -> NormalEquations` (numpy in, device out) of `problem`,
+    evaluated on `spread` (the problem with its segments padded and sharded over the
+    devices, `segments.spread_over_devices`) with `problem.n_sub` sub-steps."""
+    if method not in ("fd", "jvp"):
+        raise ValueError(f"jacobian must be 'fd' or 'jvp', got {method!r}")
+    n_sub = jnp.int32(problem.n_sub)
+    on_devices = dataclasses.replace(spread, n_sub=1)  # the count is a runtime argument
+
+    def blocks(log_params, states):
+        out = normal_equations(on_devices, method, jnp.asarray(log_params), place(states), n_sub)
+        return out.first(problem.segments.count)
+
+    return blocks

@@ -1,0 +1,71 @@
+"""How well a fit reproduces its logs: NRMSE per channel, traces for plots."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Trace:
+    """One log's measured and simulated joints for plots: `kind` (`fit`, `open_loop`,
+    `holdout`, `validation`), `log` (its source), `t` `(T,)` s, `measured`, `simulated`
+    `(T, 2N)` (NaN where a fit segment does not reach), `noise_std` `(2N,)`."""
+
+    kind: str
+    log: str
+    t: np.ndarray
+    measured: np.ndarray
+    simulated: np.ndarray
+    noise_std: np.ndarray
+
+
+def rms(error):
+    """Root-mean-square per channel of `error` `(T, C)`."""
+    return np.sqrt(np.mean(error**2, axis=0))
+
+
+def nrmse(measured, simulated):
+    """Root-mean-square error per channel divided by the channel's standard deviation."""
+    return rms(simulated - measured) / np.maximum(np.std(measured, axis=0), 1e-300)
+
+
+def fit_traces(r, seg, logs, noise):
+    """The multiple-shooting fit (weighted residuals `r` `(S, R)` of the segments `seg`)
+    per log: `(metrics, traces)`, metrics with `rms_error` and `nrmse` per channel, traces
+    full-length (NaN outside the segments)."""
+    weight = np.asarray(seg.weight)
+    q = np.asarray(seg.q)
+    err = np.asarray(r).reshape(q.shape) / weight[:, None, :]
+    out, traces = [], []
+    for i, log in enumerate(logs):
+        mine = np.asarray(seg.log_index) == i
+        sim = np.full(log.q.shape, np.nan)
+        for s in np.flatnonzero(mine):
+            k = seg.start[s]
+            sim[k : k + seg.length] = q[s] + err[s]
+        traces.append(Trace("fit", log.source, log.t, log.q, sim, noise[i]))
+        measured = q[mine].reshape(-1, q.shape[-1])
+        simulated = measured + err[mine].reshape(-1, q.shape[-1])
+        out.append(
+            {
+                "log": log.source,
+                "rms_error": rms(simulated - measured).tolist(),
+                "nrmse": nrmse(measured, simulated).tolist(),
+            }
+        )
+    return out, traces
+
+
+def prediction_entry(kind, log, simulated):
+    """Metrics of one open-loop prediction (JSON-ready)."""
+    ok = bool(np.all(np.isfinite(simulated)))
+    return {
+        "kind": kind,
+        "log": log.source,
+        "start_s": float(log.t[0]),
+        "duration_s": float(log.t[-1] - log.t[0]),
+        "ok": ok,
+        "nrmse": nrmse(log.q, simulated).tolist() if ok else None,
+    }

@@ -1,0 +1,40 @@
+"""Modal analysis of the arm linearised at a state: natural frequencies and decay rates,
+which set stable RK4 steps (`jaxsoft.identify` sub-steps, `jaxsoft simulate`'s hints)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def stiffness_matrix(model, params, q):
+    """Hessian of the potential energy at `q`, shape `(2N, 2N)` (forward over forward mode,
+    which compiles faster than `jax.hessian`'s forward over reverse)."""
+    return jax.jacfwd(jax.jacfwd(lambda q_: model.potential_energy(params, q_)))(q)
+
+
+def fastest_mode(model, params, q):
+    """Largest natural angular frequency (rad/s) of the arm linearised at `q`
+    (from `M^{-1} K`, damping ignored)."""
+    return _natural_frequency(
+        jnp.linalg.solve(model.mass_matrix(params, q), stiffness_matrix(model, params, q))
+    )
+
+
+def _natural_frequency(MK):
+    return jnp.sqrt(jnp.max(jnp.abs(jnp.linalg.eigvals(MK))))
+
+
+def fastest_mode_and_rate(model, params, q):
+    """`(omega, rate)` at `q`: `fastest_mode`, and the largest |eigenvalue| (1/s) of the
+    dynamics linearised at rest there with damping, `x' = [[0, I], [-M^-1 K, -M^-1 D]] x`.
+    Without damping they are equal; a heavily damped light joint makes `rate` larger,
+    and RK4 is stable only for `rate dt` below about 2.8."""
+    n = q.shape[0]
+    M = model.mass_matrix(params, q)
+    K = stiffness_matrix(model, params, q)
+    D = jnp.diag(jnp.broadcast_to(params.damping, (n,)).astype(q.dtype))
+    MK, MD = jnp.split(jnp.linalg.solve(M, jnp.concatenate([K, D], axis=1)), 2, axis=1)
+    omega = _natural_frequency(MK)
+    A = jnp.block([[jnp.zeros((n, n), q.dtype), jnp.eye(n, dtype=q.dtype)], [-MK, -MD]])
+    return omega, jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
