@@ -45,22 +45,26 @@ def jacobian_program(per_core):
     """Compile time and median evaluation time of the forward-difference Jacobian program
     (`normal_equations`, 19 segments of 500 steps), on one CPU device or, with `per_core`,
     on one device per core as `jaxsoft identify` runs it. Called in a fresh process."""
-    from jaxsoft.identify import output_error
+    from jaxsoft.identify import gauss_newton
+    from jaxsoft.identify.problem import Problem
+    from jaxsoft.identify.segments import make_segments, spread_over_devices
 
     t, q, tau, sigma, _ = make(seed=0, duration=10.0, save_every=1)
     log = type("Log", (), {"t": t, "q": q, "tau": tau, "dt": t[1] - t[0]})()
-    seg = output_error.make_segments([log], 501, [sigma])
-    spread, _ = output_error.spread_over_devices(seg)
+    seg = make_segments([log], 501, [sigma])
+    spread, _ = spread_over_devices(seg)
     free = FreeSet(FREE, 3)
+    nan, inf = np.full(free.size, np.nan), np.full(free.size, np.inf)
+    problem = Problem(spread, TRUE, nan, nan, -inf, inf, model=PCC(3), free=free)
     theta = jax.numpy.log(jax.numpy.concatenate([TRUE.kb, TRUE.ke, TRUE.rest_length]))
-    args = (PCC(3), free, True, "fd", theta, spread.y0, spread, TRUE, np.int32(1))
+    args = (problem, "fd", theta, spread.y0, np.int32(1))
     start = time.perf_counter()
-    compiled = output_error.normal_equations.lower(*args).compile()
+    compiled = gauss_newton.normal_equations.lower(*args).compile()
     compile_s = time.perf_counter() - start
     times = []
     for _ in range(4):
         start = time.perf_counter()
-        jax.block_until_ready(compiled(*args[4:]))
+        jax.block_until_ready(compiled(problem, theta, spread.y0, np.int32(1)))
         times.append(time.perf_counter() - start)
     return {"devices": len(jax.devices()), "compile_s": compile_s, "evaluation_s": float(np.median(times[1:]))}
 

@@ -22,6 +22,7 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 from jaxsoft import PCC, InputTable, Params, simulate
+from jaxsoft.control import multisine
 from jaxsoft.io import write_json, write_log
 
 HERE = Path(__file__).resolve().parent
@@ -39,15 +40,16 @@ OFFSET = np.array([15.0, 8.0, 4.0, 2.0, 0.8, 0.2])
 AMPLITUDE = np.array([12.0, 8.0, 5.0, 1.0, 0.5, 0.2])
 
 
-def multisine(seed, n_tones=4, f_min=0.2, f_max=3.0):
-    """`tau(t, q, qd)`: offset plus, per joint, `n_tones` sines of random frequency and phase."""
+def random_multisine(seed, n_tones=4, f_min=0.2, f_max=3.0):
+    """`tau(t, q, qd)`: offset plus, per joint, `n_tones` sines (`jaxsoft.control.multisine`)
+    of random frequency and phase."""
     rng = np.random.default_rng(seed)
-    freq = jnp.asarray(rng.uniform(f_min, f_max, (n_tones, 6)))
-    phase = jnp.asarray(rng.uniform(0, 2 * np.pi, (n_tones, 6)))
-    amp = jnp.asarray(AMPLITUDE / n_tones)
+    freq = rng.uniform(f_min, f_max, (n_tones, 6))
+    phase = rng.uniform(0, 2 * np.pi, (n_tones, 6))
+    tones = [multisine(np.full(n_tones, AMPLITUDE[j] / n_tones), freq[:, j], phase[:, j]) for j in range(6)]
 
     def tau(t, q, qd):
-        return jnp.asarray(OFFSET) + amp * jnp.sum(jnp.sin(2 * jnp.pi * freq * t + phase), axis=0)
+        return jnp.asarray(OFFSET) + jnp.stack([signal(t) for signal in tones])
 
     return tau
 
@@ -59,7 +61,7 @@ def make(
     model = model or PCC(3)
     q0 = jnp.concatenate([params.rest_length, jnp.zeros(3)])
     t = jnp.arange(round(duration / (dt * save_every)) + 1) * (dt * save_every)
-    table = InputTable(t, jax.vmap(multisine(seed), (0, None, None))(t, q0, q0))
+    table = InputTable(t, jax.vmap(random_multisine(seed), (0, None, None))(t, q0, q0))
     traj = simulate(model, params, q0, jnp.zeros(6), table, dt=dt, t1=duration, save_every=save_every)
     if not bool(traj.ok):
         raise RuntimeError(f"synthetic rollout failed: {traj.message()}")

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 # Subcommand name -> module in jaxsoft.commands defining `register(subparsers)`.
-COMMANDS = ("simulate", "identify", "montecarlo")
+COMMANDS = ("simulate", "identify", "predict", "montecarlo")
 
 
 def build_parser() -> argparse.ArgumentParser:

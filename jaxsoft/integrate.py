@@ -56,10 +56,15 @@ class Trajectory:
 
     def message(self) -> str:
         """A one-line, human-readable status (outside jit)."""
-        code = int(self.status.code)
-        if code == OK:
-            return "ok"
-        return f"failed at t = {float(self.status.time):.6g} s (step {int(self.status.step)}): {STATUS_MESSAGES[code]}"
+        return status_message(self.status)
+
+
+def status_message(status) -> str:
+    """`"ok"` or `"failed at t = ... s (step k): why"` for a `Status` (outside jit)."""
+    code = int(status.code)
+    if code == OK:
+        return "ok"
+    return f"failed at t = {float(status.time):.6g} s (step {int(status.step)}): {STATUS_MESSAGES[code]}"
 
 
 def _rhs(model, params, tau_fn, n):

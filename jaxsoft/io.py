@@ -127,16 +127,23 @@ def write_atomic(path, data, force=False):
 
 
 def write_json(path, obj, force=False):
-    """Write `obj` as indented JSON, atomically (see `write_atomic`)."""
-    write_atomic(path, json.dumps(obj, indent=2, default=_json_default) + "\n", force=force)
+    """Write `obj` as indented, strict JSON (NaN and infinities as null), atomically (see
+    `write_atomic`)."""
+    text = json.dumps(strict_json(obj), indent=2, allow_nan=False)
+    write_atomic(path, text + "\n", force=force)
 
 
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if hasattr(value, "__array__"):
-        return np.asarray(value).tolist()
-    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+def strict_json(obj):
+    """`obj` with arrays and numpy scalars as lists and numbers, non-finite floats as None."""
+    if isinstance(obj, dict):
+        return {key: strict_json(value) for key, value in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [strict_json(value) for value in obj]
+    if isinstance(obj, (np.generic, np.ndarray)) or hasattr(obj, "__array__"):
+        return strict_json(np.asarray(obj).tolist()) if np.ndim(obj) else strict_json(np.asarray(obj).item())
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
 
 
 def write_log(path, t, q, tau, qd=None, metadata=None, force=False):

@@ -124,7 +124,9 @@ def run(args) -> int:
     )
     print(result.summary())
     for entry in result.metrics["predictions"]:
-        values = "failed" if entry["nrmse"] is None else " ".join(f"{v:.3f}" for v in entry["nrmse"])
+        values = entry.get("failure", "failed") if entry["nrmse"] is None else " ".join(
+            "below-noise" if v is None else f"{v:.3f}" for v in entry["nrmse"]
+        )
         print(f"{entry['kind']} NRMSE per channel ({Path(entry['log']).name}): {values}")
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)

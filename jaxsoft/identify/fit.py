@@ -16,11 +16,13 @@ from jaxsoft.identify.metrics import Trace, fit_traces, prediction_entry
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params
 from jaxsoft.identify.problem import (
     DEFAULT_FREE,
+    PLACEHOLDER_UNITS,
     Problem,
     Variables,
     as_logs,
     make_problem,
     noise_levels,
+    placeholder_fields,
     train_stop,
 )  # fmt: skip
 from jaxsoft.identify.segments import spread_over_devices
@@ -28,6 +30,7 @@ from jaxsoft.io import Log
 from jaxsoft.params import Params
 
 SOLVERS = ("lm", "optax")
+CHI2_WARNING = 4.0  # chi^2/dof above this: the residuals are far above the noise level
 MAX_PASSES = 3  # fits with more sub-steps when the fitted arm is stiffer than the start
 
 
@@ -95,10 +98,12 @@ class FitResult:
         for name in self.free.names:
             value = np.asarray(getattr(self.params, name))
             for i in range(value.size):
+                low, high = self.ci95_low[name][i], self.ci95_high[name][i]
+                interval = "at bound" if np.isnan(low) else f"[{low:.6g}, {high:.6g}]"
                 lines.append(
                     f"{name}[{i + 1}]".ljust(16)
                     + f"{value[i]:14.6g}{self.std_error[name][i]:12.3g}"
-                    + f"   [{self.ci95_low[name][i]:.6g}, {self.ci95_high[name][i]:.6g}]".rjust(30)
+                    + f"   {interval}".rjust(30)
                 )
         return "\n".join(lines)
 
@@ -228,8 +233,22 @@ def fit(
     timings["total"] = time.perf_counter() - begin
     solution = refined.solution
     warnings = start_warnings + refined.warnings + stats.warnings
+    placeholders = placeholder_fields(logs, problem.free, fixed)
+    for name in placeholders:
+        warnings.append(
+            f"{name} is neither free nor given (fixed, sidecar): held at the placeholder "
+            f"{np.asarray(getattr(problem.base, name)).round(6).tolist()} {PLACEHOLDER_UNITS[name]}"
+        )
     if not solution.converged:
         warnings.append(f"output error did not converge: {solution.message}")
+    if stats.residual_variance > CHI2_WARNING:
+        causes = [f"fields at placeholder values ({', '.join(placeholders)})"] if placeholders else []
+        causes += ["a model mismatch (unmodelled dynamics, another damping law)", "noise_std set too small"]
+        causes += [] if solution.converged else ["too few iterations (not converged)"]
+        warnings.append(
+            f"chi^2/dof = {stats.residual_variance:.3g}: the fit is far worse than the noise level; "
+            f"likely causes: {'; '.join(causes)}"
+        )
     metrics = {
         "cost": solution.cost,
         "n_residuals": n_residuals,
@@ -315,11 +334,15 @@ def refine(problem, theta, logs, solve, omega_dt):
 
 
 def estimate_uncertainty(refined):
-    """`(Uncertainty, n_residuals)` at the solution, from its Gauss-Newton matrix."""
-    theta = refined.solution.variables.log_params
-    H, _, cost = solvers.assemble(refined.problem, refined.normal, theta)
+    """`(Uncertainty, n_residuals)` at the solution, from its Gauss-Newton matrix; entries
+    the solver left on a bound are held there."""
+    problem = refined.problem
+    theta = np.asarray(refined.solution.variables.log_params)
+    H, _, cost = solvers.assemble(problem, refined.normal, theta)
     n_residuals = int(np.asarray(refined.normal.r).size)
-    return uncertainty.summarize(theta, H, cost, n_residuals, refined.problem.free.labels()), n_residuals
+    at_bound = (theta <= np.asarray(problem.lower) + 1e-9) | (theta >= np.asarray(problem.upper) - 1e-9)
+    stats = uncertainty.summarize(theta, H, cost, n_residuals, problem.free.labels(), at_bound)
+    return stats, n_residuals
 
 
 def prediction_plan(logs, noise, holdout, open_loop, validate, noise_std, window_s):
@@ -346,9 +369,9 @@ def predict(model, params, predictions, n_sub, window_s, ahead):
     entries, traces = [], []
     for kind, log, sigma in predictions:
         ahead.wait(f"open_loop{log.t.shape[0]}")
-        simulated = output_error.simulate_log(model, params, log, n_sub, window_s)
+        simulated, status = output_error.simulate_log(model, params, log, n_sub, window_s)
         traces.append(Trace(kind, log.source, log.t, log.q, simulated, sigma))
-        entries.append(prediction_entry(kind, log, simulated))
+        entries.append(prediction_entry(kind, log, simulated, sigma, status))
     return entries, traces
 
 

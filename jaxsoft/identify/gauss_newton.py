@@ -115,3 +115,31 @@ def evaluator(problem, spread, place, method):
         return out.first(problem.segments.count)
 
     return blocks
+
+
+def damped_gauss_newton(residual, y0, iterations):
+    """`iterations` Gauss-Newton steps on `y` `(Y,)` for `residual(y)` (forward-mode
+    Jacobian, a tiny Levenberg damping); a step that does not lower `|r|^2` is not taken."""
+
+    def step(y, _):
+        r, jac = residual(y), jax.jacfwd(residual)(y)
+        H = jac.T @ jac
+        H = H + 1e-9 * jnp.trace(H) / H.shape[0] * jnp.eye(H.shape[0], dtype=H.dtype)
+        y_new = y - jnp.linalg.solve(H, jac.T @ r)
+        better = jnp.sum(residual(y_new) ** 2) < jnp.sum(r**2)
+        return jnp.where(better, y_new, y), None
+
+    return jax.lax.scan(step, y0, None, length=iterations)[0]
+
+
+def refit_states(problem, log_params, states, iterations=3):
+    """Each segment's initial state `(S, 4N)` refitted from `states` by
+    `damped_gauss_newton` with the parameters held at `log_params`."""
+    seg = problem.segments
+
+    def one(y, tau, q, w):
+        return damped_gauss_newton(
+            lambda y_: segment_residuals(problem, log_params, y_, tau, q, w, problem.n_sub), y, iterations
+        )
+
+    return jax.vmap(one)(states, seg.tau, seg.q, seg.weight)

@@ -6,6 +6,8 @@ import dataclasses
 
 import numpy as np
 
+from jaxsoft.integrate import status_message
+
 
 @dataclasses.dataclass(frozen=True)
 class Trace:
@@ -58,14 +60,33 @@ def fit_traces(r, seg, logs, noise):
     return out, traces
 
 
-def prediction_entry(kind, log, simulated):
-    """Metrics of one open-loop prediction (JSON-ready)."""
+# A channel whose standard deviation is below this many noise stds has no motion to score.
+MOTION_NOISE_RATIO = 2.0
+
+
+def prediction_entry(kind, log, simulated, noise_std, status):
+    """Metrics of one open-loop prediction (JSON-ready): per channel `rmse` (SI units),
+    `rmse_over_noise`, `nrmse` (RMSE / the channel's std; null where the channel moves less
+    than `MOTION_NOISE_RATIO` noise stds: `below_noise`), and for a failed rollout `ok`
+    false and `failure` (when and why)."""
     ok = bool(np.all(np.isfinite(simulated)))
-    return {
+    noise_std = np.asarray(noise_std, float)
+    below = np.std(log.q, axis=0) < MOTION_NOISE_RATIO * noise_std
+    entry = {
         "kind": kind,
         "log": log.source,
         "start_s": float(log.t[0]),
         "duration_s": float(log.t[-1] - log.t[0]),
         "ok": ok,
-        "nrmse": nrmse(log.q, simulated).tolist() if ok else None,
+        "below_noise": below.tolist(),
+    }
+    if not ok:
+        reason = status_message(status) if int(status.code) else "the prediction is not finite"
+        return entry | {"nrmse": None, "rmse": None, "rmse_over_noise": None, "failure": reason}
+    error = rms(simulated - log.q)
+    scores = nrmse(log.q, simulated)
+    return entry | {
+        "nrmse": [None if b else float(v) for v, b in zip(scores, below)],
+        "rmse": error.tolist(),
+        "rmse_over_noise": (error / noise_std).tolist(),
     }

@@ -41,10 +41,10 @@ def simulated_joints(model, params, y0, tau, dt, n_sub, batched=True, scan_stage
     return ys[:, : 2 * model.n_sections], status
 
 
-def weighted_residuals(model, params, y0, tau, q, weight, dt, n_sub, scan_stages=True):
+def weighted_residuals(model, params, y0, tau, q, weight, dt, n_sub, scan_stages=True, batched=True):
     """`(simulated - measured) * weight` of one segment, flattened `(L 2N,)`; all inf if
     the rollout failed (non-finite, diverged, or a length <= 0)."""
-    sim, status = simulated_joints(model, params, y0, tau, dt, n_sub, scan_stages=scan_stages)
+    sim, status = simulated_joints(model, params, y0, tau, dt, n_sub, batched, scan_stages)
     r = ((sim - q) * weight[None, :]).reshape(-1)
     return jnp.where(status.code == OK, r, jnp.inf)
 
@@ -77,8 +77,9 @@ _probe = jax.jit(fastest_mode_and_rate, static_argnums=0)  # one compile per mod
 
 
 def simulate_log(model, params, log, n_sub, window_s=0.05):
-    """Open-loop prediction of a whole log from its smoothed initial state: `(T, 2N)`."""
-    return np.asarray(open_loop(model, params, *open_loop_arguments(log, n_sub, window_s)))
+    """Open-loop prediction of a whole log from its smoothed initial state: `(q (T, 2N), status)`."""
+    q, status = open_loop(model, params, *open_loop_arguments(log, n_sub, window_s))
+    return np.asarray(q), status
 
 
 def open_loop_arguments(log, n_sub, window_s=0.05):
@@ -90,4 +91,4 @@ def open_loop_arguments(log, n_sub, window_s=0.05):
 @functools.partial(jax.jit, static_argnums=0)
 def open_loop(model, params, y0, tau, dt, n_sub):
     """`simulated_joints` of one state (array layout), compiled once per log length."""
-    return simulated_joints(model, params, y0, tau, dt, n_sub, batched=False)[0]
+    return simulated_joints(model, params, y0, tau, dt, n_sub, batched=False)

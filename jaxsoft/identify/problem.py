@@ -26,6 +26,10 @@ from jaxsoft.params import Params
 
 DEFAULT_FREE = ("kb", "ke", "rest_length", "damping")
 ROBUST_LOSSES = ("huber", "cauchy")
+# Rollout layout of `residuals` (scan_stages, batched), chosen for reverse mode: the array
+# layout with RK4's stages as a scan compiles 3x faster than unrolled stages and runs 2x
+# faster than the batched layout (1-section fit, value_and_grad of `loss`, 2026-12-15).
+LAYOUT = (True, False)
 
 
 @jax.tree_util.register_dataclass
@@ -130,11 +134,13 @@ def make_problem(
     )
 
 
-def segment_residuals(problem, log_params, y0, tau, q, weight, n_sub, scan_stages=True):
-    """Weighted residuals `(L 2N,)` of one segment (inf if its rollout fails)."""
+def segment_residuals(problem, log_params, y0, tau, q, weight, n_sub, scan_stages=True, batched=True):
+    """Weighted residuals `(L 2N,)` of one segment (inf if its rollout fails); `scan_stages`,
+    `batched`: the rollout's layout (see `output_error.simulated_joints`)."""
     params = problem.free.unpack(log_params, problem.base)
-    dt = problem.segments.dt
-    return output_error.weighted_residuals(problem.model, params, y0, tau, q, weight, dt, n_sub, scan_stages)
+    return output_error.weighted_residuals(
+        problem.model, params, y0, tau, q, weight, problem.segments.dt, n_sub, scan_stages, batched
+    )
 
 
 def residuals(theta, problem):
@@ -144,7 +150,7 @@ def residuals(theta, problem):
     seg = problem.segments
 
     def one(y0, tau, q, weight):
-        return segment_residuals(problem, theta.log_params, y0, tau, q, weight, problem.n_sub, False)
+        return segment_residuals(problem, theta.log_params, y0, tau, q, weight, problem.n_sub, *LAYOUT)
 
     data = jax.vmap(one)(theta.states, seg.tau, seg.q, seg.weight)
     return data, prior_residuals(theta.log_params, problem.prior_mean, problem.prior_std)
@@ -230,6 +236,19 @@ def template(logs, free, fixed):
             "section masses are unknown: give them in the sidecar (section_mass_kg), in fixed, or free them"
         )
     return as_params(fixed, placeholder)
+
+
+# Fields `template` may fill with placeholders (gravity defaults to 9.81 m/s^2, as documented).
+PLACEHOLDER_UNITS = {"mass": "kg", "kb": "N m^2", "ke": "N/m", "rest_length": "m", "damping": "SI units"}
+
+
+def placeholder_fields(logs, free, fixed):
+    """Fields `template` fills with placeholder values: neither free, nor in `fixed`, nor
+    (mass) in the sidecar."""
+    if isinstance(fixed, Params):
+        return []
+    given = set(free.names) | set(fixed or {}) | ({"mass"} if logs[0].mass is not None else set())
+    return [name for name in PLACEHOLDER_UNITS if name not in given]
 
 
 def train_stop(logs, holdout):

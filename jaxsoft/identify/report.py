@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -81,4 +82,55 @@ def write_outputs(result, out, force=False, plot=True):
                 force=force,
             )
             written.append(path)
+    return written
+
+
+def load_params(path):
+    """`(model, Params)` from a fit's `params.json` (or any JSON with the `Params` fields,
+    `model` and `n_sections`)."""
+    from jaxsoft.models import PCC, Paper2007
+    from jaxsoft.params import _FIELDS, Params
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such parameter file")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path}: not valid JSON: {error}") from None
+    missing = [name for name in ("mass", "kb", "ke", "rest_length") if name not in data]
+    if missing:
+        raise ValueError(f"{path}: missing Params fields {missing}")
+    models = {"PCC": PCC, "Paper2007": Paper2007}
+    name = data.get("model", "PCC")
+    if name not in models:
+        raise ValueError(f"{path}: unknown model {name!r} (expected one of {sorted(models)})")
+    try:
+        params = Params(**{field: data[field] for field in _FIELDS if field in data})
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
+    return models[name](int(data.get("n_sections", params.n_sections))), params
+
+
+def write_predictions(predictions, out, force=False, plot=True):
+    """Write `predictions.json` (the metrics of each `Prediction`) and, with `plot`,
+    `prediction_<i>.png` into `out`; refuses before writing if one exists and not `force`.
+    **Returns:** the written paths."""
+    out = Path(out)
+    names = ["predictions.json"] + ([f"prediction_{i}.png" for i in range(len(predictions))] if plot else [])
+    existing = [name for name in names if (out / name).exists()]
+    if existing and not force:
+        raise FileExistsError(f"{out} already holds {', '.join(existing)} (use --force to overwrite)")
+    out.mkdir(parents=True, exist_ok=True)
+    entries = [p.entry | {"initial_state": p.initial_state.tolist()} for p in predictions]
+    write_json(out / "predictions.json", {"predictions": entries}, force=force)
+    written = [out / "predictions.json"]
+    for i, prediction in enumerate(predictions if plot else []):
+        trace = prediction.trace
+        title = f"open-loop prediction: {Path(trace.log).name}"
+        path = out / f"prediction_{i}.png"
+        write_atomic(
+            path, plots.trajectories_png(trace.t, trace.measured, trace.simulated, title), force=force
+        )
+        written.append(path)
     return written

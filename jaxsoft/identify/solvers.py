@@ -144,44 +144,63 @@ def make_optimizer(name, learning_rate=None):
     raise ValueError(f"optimizer must be one of {OPTIMIZERS}, got {name!r}")
 
 
-def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9, callback=None):
-    """Minimise `loss(theta, problem)` from `start` (`Variables`) with an optax optimizer
-    (`make_optimizer` name, or an `optax.GradientTransformationExtraArgs`), reverse-mode
-    gradients, and `problem.n_sub` RK4 sub-steps. States move only if `problem.free_states`;
-    log-parameters are projected onto the bounds after each step. Stops after `max_iter`
-    steps, or when `ftol` (relative) exceeds the cost decrease of 5 steps in a row.
+def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9, state_iterations=3,
+                   callback=None):  # fmt: skip
+    """Minimise `loss(theta, problem)` from `start` (`Variables`) over the log-parameters
+    with an optax optimizer (`make_optimizer` name, or an optax transformation), reverse-mode
+    gradients and `problem.n_sub` RK4 sub-steps; log-parameters are projected onto the
+    bounds after each step.
+
+    With `problem.free_states`, the segment states are eliminated (variable projection):
+    every evaluation first refits each segment's state by `state_iterations` Gauss-Newton
+    steps (`gauss_newton.refit_states`, warm-started, parameters held), and the gradient
+    is the partial one at those states (the envelope theorem). First-order steps in the
+    joint (parameters, states) space stall on this badly scaled problem; the states'
+    4N x 4N systems are cheap and independent, so this keeps the path free of dense
+    Jacobians in the parameters. Stops after `max_iter` steps, or when the cost decreases
+    by less than `ftol` (relative) 5 steps in a row.
 
     **Returns:** a `Solution`.
     """
     import optax
 
+    from jaxsoft.identify.gauss_newton import refit_states
+
     begin = time.perf_counter()
     opt = make_optimizer(optimizer) if isinstance(optimizer, str) else optimizer
-    mask = Variables(jnp.ones(()), jnp.ones(()) if problem.free_states else jnp.zeros(()))
+    line_search = optimizer == "lbfgs"
 
-    def value(theta):
-        return loss(theta, problem)
+    def states_at(log_params, states):
+        if not problem.free_states:
+            return states
+        return jax.lax.stop_gradient(refit_states(problem, log_params, states, state_iterations))
 
-    value_and_grad = optax.value_and_grad_from_state(value)
+    def value(log_params, states):
+        return loss(Variables(log_params, states_at(log_params, states)), problem)
 
     @jax.jit
-    def step(theta, state):
-        cost, grad = value_and_grad(theta, state=state)
-        grad = jax.tree_util.tree_map(lambda g, m: g * m, grad, mask)
-        updates, state = opt.update(grad, state, theta, value=cost, grad=grad, value_fn=value)
-        theta = optax.apply_updates(theta, updates)
-        theta = dataclasses.replace(
-            theta, log_params=jnp.clip(theta.log_params, problem.lower, problem.upper)
-        )
-        return theta, state, cost
+    def step(log_params, states, state):
+        states = states_at(log_params, states)
+        cost, grad = jax.value_and_grad(value)(log_params, states)
+        if line_search:
+            value_fn = lambda x: value(x, states)
+            updates, state = opt.update(grad, state, log_params, value=cost, grad=grad, value_fn=value_fn)
+        else:
+            updates, state = opt.update(grad, state, log_params)
+        log_params = jnp.clip(optax.apply_updates(log_params, updates), problem.lower, problem.upper)
+        return log_params, states, state, cost
 
     theta = jax.tree_util.tree_map(jnp.asarray, start)
-    state = opt.init(theta)
+    state = opt.init(theta.log_params)
     history, best, stalled = [], (np.inf, theta), 0
     converged, message = False, "reached max_iter"
     iteration = 0
     for iteration in range(1, max_iter + 1):
-        theta_next, state, cost = step(theta, state)  # cost: at theta, before the step
+        log_params, states, state, cost = step(theta.log_params, theta.states, state)
+        theta, theta_next = (
+            Variables(theta.log_params, states),
+            Variables(log_params, states),
+        )  # cost: at theta
         cost = float(cost)
         if iteration == 1 and not np.isfinite(cost):
             raise _failed_start()
@@ -197,9 +216,10 @@ def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9
         if stalled >= 5:
             converged, message = True, "converged (cost decrease below tolerance)"
             break
-    final = float(jax.jit(value)(theta))
+    states = jax.jit(states_at)(theta.log_params, theta.states)
+    final = float(jax.jit(value)(theta.log_params, states))
     if final < best[0]:
-        best = (final, theta)
+        best = (final, Variables(theta.log_params, states))
         history.append(final)
     cost, theta = best
     variables = jax.tree_util.tree_map(np.asarray, theta)

@@ -36,16 +36,48 @@ class Uncertainty:
     ci95_high: np.ndarray
     correlation: np.ndarray
     warnings: list
+    at_bound: np.ndarray | None = None
 
 
-def summarize(theta, H, cost, n_residuals, labels):
+def summarize(theta, H, cost, n_residuals, labels, at_bound=None):
     """Covariance of theta = log(values) and derived statistics.
 
     **Arguments:** `theta` `(P,)`; `H` Gauss-Newton matrix of all unknowns (theta first);
-    `cost` the weighted sum of squares; `n_residuals`; `labels` `(P,)` names.
+    `cost` the weighted sum of squares; `n_residuals`; `labels` `(P,)` names; `at_bound`
+    `(P,)` bool: entries the solver left on a bound, held there (their std error and
+    interval are NaN, their covariance rows zero, and a warning names them).
 
     **Returns:** an `Uncertainty`.
     """
+    theta = np.asarray(theta, float)
+    P = theta.size
+    at_bound = np.zeros(P, bool) if at_bound is None else np.asarray(at_bound, bool)
+    if not at_bound.any():
+        return dataclasses.replace(_summarize(theta, H, cost, n_residuals, labels), at_bound=at_bound)
+    keep = np.flatnonzero(~at_bound)
+    unknowns = np.concatenate([keep, np.arange(P, H.shape[0])])
+    sub = _summarize(theta[keep], H[np.ix_(unknowns, unknowns)], cost, n_residuals, [labels[i] for i in keep])
+    grid = np.ix_(keep, keep)
+    covariance, correlation = np.zeros((P, P)), np.full((P, P), np.nan)
+    covariance[grid], correlation[grid] = sub.covariance_log, sub.correlation
+
+    def expand(values):
+        out = np.full(P, np.nan)
+        out[keep] = values
+        return out
+
+    notes = [
+        f"{labels[i]} is at a bound ({np.exp(theta[i]):.6g}): held there, no interval"
+        for i in np.flatnonzero(at_bound)
+    ]
+    return Uncertainty(
+        residual_variance=sub.residual_variance, dof=sub.dof, covariance_log=covariance, value=np.exp(theta),
+        std_error=expand(sub.std_error), ci95_low=expand(sub.ci95_low), ci95_high=expand(sub.ci95_high),
+        correlation=correlation, warnings=notes + sub.warnings, at_bound=at_bound,
+    )  # fmt: skip
+
+
+def _summarize(theta, H, cost, n_residuals, labels):
     P = theta.size
     dof = max(n_residuals - H.shape[0], 1)
     variance = cost / dof

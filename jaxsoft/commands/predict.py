@@ -1,0 +1,63 @@
+"""`jaxsoft predict --params params.json LOG... --out DIR`: open-loop prediction of logs
+from fitted parameters, with metrics per channel and plots."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+
+def register(subparsers):
+    parser = subparsers.add_parser(
+        "predict",
+        help="predict logs open loop from a fitted params.json",
+        description="Simulate each log open loop through its inputs with the parameters of a fit "
+        "(params.json from `jaxsoft identify`) and compare with the measured joints: RMSE (SI units), "
+        "RMSE / noise and NRMSE per channel. Writes predictions.json and prediction_<i>.png.",
+    )
+    parser.add_argument("logs", nargs="+", metavar="LOG", help="log files (CSV or NPZ with a sidecar)")
+    parser.add_argument("--params", required=True, help="parameter file (params.json of a fit)")
+    parser.add_argument(
+        "--initial",
+        choices=("fit", "log", "rest"),
+        default="fit",
+        help="initial state: fitted to the first 0.2 s (default), smoothed log at the first sample, "
+        "or the first measured q at rest",
+    )
+    parser.add_argument("--out", help="output folder (default: <first log stem>_predict)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    parser.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
+    parser.set_defaults(run=run)
+
+
+def run(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxsoft.identify.predict import predict
+    from jaxsoft.identify.report import load_params, write_predictions
+    from jaxsoft.io import load_logs
+
+    model, params = load_params(args.params)
+    logs = load_logs(args.logs)
+    if logs[0].n_sections != model.n_sections:
+        raise ValueError(
+            f"{args.params} is for {model.n_sections} sections, {args.logs[0]} has {logs[0].n_sections}"
+        )
+    out = Path(args.out) if args.out else Path(f"{Path(args.logs[0]).stem}_predict")
+    if (out / "predictions.json").exists() and not args.force:
+        raise FileExistsError(f"{out}/predictions.json exists (use --force to overwrite)")
+    predictions = predict(params, logs, model=model, initial=args.initial)
+    for p in predictions:
+        entry = p.entry
+        if not entry["ok"]:
+            print(f"{Path(entry['log']).name}: {entry['failure']}")
+            continue
+        nrmse = " ".join("below-noise" if v is None else f"{v:.3f}" for v in entry["nrmse"])
+        print(
+            f"{Path(entry['log']).name}: NRMSE {nrmse}; RMSE/noise "
+            + " ".join(f"{v:.2g}" for v in entry["rmse_over_noise"])
+        )
+    written = write_predictions(predictions, out, force=args.force, plot=not args.no_plots)
+    print(f"wrote {len(written)} files to {out}", file=sys.stderr)
+    return 0 if all(p.entry["ok"] for p in predictions) else 1

@@ -1,0 +1,86 @@
+"""Open-loop prediction of logs from fitted parameters (`jaxsoft predict`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsoft.identify import output_error
+from jaxsoft.identify.gauss_newton import damped_gauss_newton
+from jaxsoft.identify.metrics import Trace, prediction_entry
+from jaxsoft.identify.problem import as_logs, model_for, noise_levels
+from jaxsoft.identify.smoothing import smoothed_states
+
+INITIAL_STATES = ("log", "rest", "fit")
+
+
+@dataclasses.dataclass(frozen=True)
+class Prediction:
+    """One predicted log: `entry` (JSON-ready metrics, see `metrics.prediction_entry`),
+    `trace` (a `Trace` for plots), `initial_state` `(4N,)` used."""
+
+    entry: dict
+    trace: Trace
+    initial_state: np.ndarray
+
+
+def predict(params, logs, *, model=None, initial="fit", noise_std=None, window_s=0.05, omega_dt=0.5,
+            fit_window_s=0.2, kind="prediction"):  # fmt: skip
+    """Predict `logs` (`Log`s or paths) open loop with `params` through their inputs.
+
+    **Arguments:**
+    - `initial`: the initial state: `"fit"` (default: q and qd fitted, parameters frozen,
+      to the first `fit_window_s` seconds by Gauss-Newton), `"log"` (Savitzky-Golay
+      smoothed q and qd at the first sample, as `fit`'s own open loops start: its velocity
+      estimate at the log's edge can be far off) or `"rest"` (the first measured q, zero
+      velocity: for a log that starts at rest).
+    - `noise_std`, `window_s`: as for `fit` (the noise level scales the metrics).
+    - `omega_dt`: RK4 sub-steps as in `fit` (`output_error.substeps`).
+
+    **Returns:** a list of `Prediction`, one per log.
+    """
+    if initial not in INITIAL_STATES:
+        raise ValueError(f"initial must be one of {INITIAL_STATES}, got {initial!r}")
+    logs = as_logs(logs)
+    model = model_for(logs, model)
+    model.check_params(params)
+    n_sub, _ = output_error.substeps(model, params, logs, omega_dt)
+    out = []
+    for log, sigma in zip(logs, noise_levels(logs, noise_std, window_s)):
+        y0 = initial_state(model, params, log, initial, sigma, n_sub, window_s, fit_window_s)
+        simulated, status = output_error.open_loop(
+            model, params, jnp.asarray(y0), jnp.asarray(log.tau), jnp.asarray(log.dt), np.int32(n_sub)
+        )
+        simulated = np.asarray(simulated)
+        entry = prediction_entry(kind, log, simulated, sigma, status)
+        out.append(Prediction(entry, Trace(kind, log.source, log.t, log.q, simulated, sigma), y0))
+    return out
+
+
+def initial_state(model, params, log, initial, noise_std, n_sub, window_s=0.05, fit_window_s=0.2):
+    """The initial state `(4N,)` of a prediction of `log` (see `predict`)."""
+    q, qd, _ = smoothed_states(log.q, log.dt, window_s)
+    if initial == "rest":
+        return np.concatenate([log.q[0], np.zeros_like(log.q[0])])
+    y0 = np.concatenate([q[0], qd[0]])
+    if initial == "log":
+        return y0
+    length = max(4, min(round(fit_window_s / log.dt) + 1, log.t.shape[0]))
+    return np.asarray(
+        _fit_state(model, params, jnp.asarray(y0), jnp.asarray(log.tau[:length]), jnp.asarray(log.q[:length]),
+                   jnp.asarray(1.0 / noise_std), jnp.asarray(log.dt), np.int32(n_sub))
+    )  # fmt: skip
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def _fit_state(model, params, y0, tau, q, weight, dt, n_sub, iterations=10):
+    """One segment's initial state fitted by Gauss-Newton, parameters frozen."""
+
+    def residual(y):
+        return output_error.weighted_residuals(model, params, y, tau, q, weight, dt, n_sub, batched=False)
+
+    return damped_gauss_newton(residual, y0, iterations)
