@@ -1,11 +1,13 @@
 """Monte-Carlo rollouts: statistics against NumPy, determinism across chunk sizes, device
-counts and processes, resume after an interruption, sampling and input validation."""
+counts and processes, resume after an interruption, first failures, strict JSON summaries,
+progress, sampling and input validation."""
 
 import json
 import os
 import socket
 import subprocess
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -17,7 +19,15 @@ from jaxsoft import mc
 from jaxsoft.control import ComputedTorque
 from jaxsoft.mc import storage
 from jaxsoft.mc.sampling import draw_sample, normalize_inputs, normalize_param_dists
-from jaxsoft.mc.stats import BLOCK, Accumulator, Moments, Tree, bin_counts, histogram_edges, quantiles_from_histogram
+from jaxsoft.mc.stats import (
+    BLOCK,
+    Accumulator,
+    Moments,
+    Tree,
+    bin_counts,
+    histogram_edges,
+    quantiles_from_histogram,
+)
 
 
 def _random_pull(key, params):
@@ -26,7 +36,7 @@ def _random_pull(key, params):
     return lambda t, q, qd: jnp.stack([force, jnp.zeros_like(force)])
 
 
-# A small, cheap arm: one section, short rollouts; some samples collapse (status 2).
+# A small, cheap arm: one section, short rollouts; the strongest pulls make the rollout diverge (status 1).
 MODEL = js.PCC(1, n_nodes=2)
 PARAMS = js.Params(mass=0.1, kb=0.05, ke=50.0, rest_length=[0.3], damping=0.1)
 RUN = {
@@ -58,15 +68,22 @@ import numpy as np
 import jaxsoft as js
 from jaxsoft import mc
 sys.path.insert(0, args["tests"])
-from test_montecarlo import MODEL, PARAMS, RUN
+from test_montecarlo import MODEL, PARAMS, RUN, result_arrays
 result = js.montecarlo(MODEL, PARAMS, chunk_size=8, **RUN)
 assert result.settings["n_devices"] == args["n_devices"] and result.settings["n_processes"] == args["n_processes"]
-np.savez(args["path"] + f".{jax.process_index()}.npz", **result.arrays())
+np.savez(args["path"] + f".{jax.process_index()}.npz", **result_arrays(result))
 """
 
 
+def result_arrays(result):
+    """The statistics and the first failures `(K, 4)` [sample, code, step, time] as arrays."""
+    codes = {name: code for code, name in mc.result.CAUSES.items()}
+    failures = [(f.sample, codes[f.cause], f.step, f.time_s) for f in result.first_failures]
+    return result.arrays() | {"first_failures": np.array(failures, np.float64).reshape(-1, 4)}
+
+
 def assert_same_statistics(a, b):
-    for name, value in a.arrays().items():
+    for name, value in result_arrays(a).items():
         np.testing.assert_array_equal(value, b[name], err_msg=name)
 
 
@@ -83,6 +100,7 @@ def test_statistics_match_numpy_over_stored_trajectories(reference):
     ok = stored["code"] == 0
     assert 0 < ok.sum() < 40, "the run should mix successes and collapses"
     assert result.n_ok == ok.sum() and result.failures["nonpositive_length"] == (stored["code"] == 2).sum()
+    assert result.failures["nonfinite"] == (stored["code"] == 1).sum() > 0
     assert result.failed_samples == tuple(np.flatnonzero(~ok)[:20])
     x = np.concatenate([stored["q"], stored["tip"]], axis=-1)[ok]
     np.testing.assert_allclose(result.mean, x.mean(axis=0), rtol=1e-12, atol=1e-15)
@@ -102,9 +120,90 @@ def test_statistics_match_numpy_over_stored_trajectories(reference):
     assert 0.1 < np.log(stored["param_kb"] / 0.05).std() < 0.3
 
 
+def test_first_failures_name_sample_cause_step_and_time(reference):
+    out, result = reference
+    stored = mc.load_trajectories(out)
+    failed = np.flatnonzero(stored["code"] != 0)[:20]
+    assert [f.sample for f in result.first_failures] == list(failed) == list(result.failed_samples)
+    assert [f.cause for f in result.first_failures] == [mc.result.CAUSES[c] for c in stored["code"][failed]]
+    np.testing.assert_array_equal([f.step for f in result.first_failures], stored["step"][failed])
+    np.testing.assert_array_equal([f.time_s for f in result.first_failures], stored["time"][failed])
+    assert all(0 < f.time_s <= RUN["t1"] for f in result.first_failures)
+    first = result.first_failures[0]
+    assert first.message().startswith(f"sample {first.sample} failed at t = {first.time_s:.6g} s")
+    assert "diverged" in first.message()  # these rollouts end non-finite (status 1)
+    assert result.summary()["first_failures"][0] == {
+        "sample": first.sample, "cause": "nonfinite", "step": first.step, "time_s": first.time_s
+    }  # fmt: skip
+
+
+def _strict_json(text):
+    def refuse(constant):
+        raise ValueError(f"not strict JSON: {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_every_rollout_failing_gives_a_strict_json_summary():
+    crush = mc.PerSample(lambda key, p: lambda t, q, qd: jnp.stack([-1e4 + 0 * t, 0 * t]))
+    result = js.montecarlo(MODEL, PARAMS, **(RUN | {"inputs": crush, "n_samples": 24}))
+    assert result.n_ok == 0 and result.n_failed == 24 == sum(result.failures.values())
+    assert len(result.first_failures) == 20 and np.all(np.isnan(result.mean))
+    summary = _strict_json(json.dumps(result.summary()))
+    assert summary["final"]["d1"]["mean"] is None and summary["final"]["tip_z"]["quantiles"]["0.5"] is None
+    assert len(summary["first_failures"]) == 20
+
+
+def test_one_successful_rollout_gives_null_std_in_the_summary():
+    result = js.montecarlo(MODEL, PARAMS, **(RUN | {"inputs": None, "n_samples": 1}))
+    assert result.n_ok == 1
+    final = _strict_json(json.dumps(result.summary()))["final"]["d1"]
+    assert final["std"] is None and final["mean"] == final["min"] == final["max"]
+
+
+def test_old_format_checkpoint_is_refused_with_a_clear_error(tmp_path):
+    path = tmp_path / "state_p0of1.npz"
+    fingerprint = {"seed": 3}
+    storage.save_npz(path, {"done": np.array(1), "fingerprint": np.array(json.dumps(fingerprint))})
+    with pytest.raises(ValueError, match=r"checkpoint has format 1 .*--force"):
+        storage.load_state(path, fingerprint)
+    with pytest.raises(ValueError, match="lacks .*failed_step"):
+        Accumulator.from_state({"lo": np.zeros((2, 1)), "hi": np.ones((2, 1))})
+
+
+def test_progress_comes_after_each_call_and_while_a_call_runs(monkeypatch):
+    """Heartbeats during the first call (which compiles), one report per call inside a chunk
+    of several calls, counts that only grow and end at the totals."""
+    monkeypatch.setattr(mc.progress, "HEARTBEAT_S", 0.0)
+    seen = []
+    # Batch 50 (compiled anew), 4 calls per chunk; the pilot's 6 calls cover units 0-5.
+    result = js.montecarlo(
+        MODEL, PARAMS, **(RUN | {"n_samples": 400, "batch_size": 50, "chunk_size": 200}), progress=seen.append
+    )
+    assert result.n_samples == 400
+    running = [p for p in seen if p.call_s > 0]
+    assert running and all(p.samples_done == 0 and p.chunks_done == 0 for p in running[:1])
+    reports = [(p.chunks_done, p.samples_done) for p in seen if p.call_s == 0]
+    assert reports == [(1, 300), (1, 350), (2, 400)]  # the pilot finished units 4-5 of chunk 1
+    assert [p.samples_done for p in seen] == sorted(p.samples_done for p in seen)
+    done = [p for p in seen if p.samples_done > 0]
+    assert all(p.rollouts_per_s > 0 and p.eta_s >= 0 for p in done) and seen[-1].eta_s == 0
+
+
+def test_meter_reports_at_least_every_heartbeat_while_a_call_runs(monkeypatch):
+    monkeypatch.setattr(mc.progress, "HEARTBEAT_S", 0.1)
+    seen = []
+    meter = mc.progress.Meter(seen.append, n_chunks=1, n_samples=10)
+    assert meter.run(lambda: time.sleep(0.45) or "value") == "value"
+    assert len(seen) >= 3 and all(p.call_s > 0 and p.samples_done == 0 for p in seen)
+    assert np.all(np.diff([p.elapsed_s for p in seen]) < 0.2)
+    with pytest.raises(KeyError, match="from the call"):
+        meter.run(lambda: {}["from the call"])
+
+
 def test_chunk_size_does_not_change_statistics(reference):
     _, result = reference
-    assert_same_statistics(js.montecarlo(MODEL, PARAMS, chunk_size=24, **RUN), result.arrays())
+    assert_same_statistics(js.montecarlo(MODEL, PARAMS, chunk_size=24, **RUN), result_arrays(result))
 
 
 def test_resume_after_interruption_gives_the_uninterrupted_result(reference, tmp_path):
@@ -112,8 +211,7 @@ def test_resume_after_interruption_gives_the_uninterrupted_result(reference, tmp
     seen = []
 
     def stop_after_two(info):
-        seen.append(info.chunks_done)
-        if info.chunks_done == 2:
+        if info.chunks_done == 2:  # raised from the chunk's report, or from a later heartbeat
             raise KeyboardInterrupt
 
     def run_in_folder(**changes):
@@ -130,8 +228,9 @@ def test_resume_after_interruption_gives_the_uninterrupted_result(reference, tmp
     with pytest.raises(ValueError, match="seed"):
         run_in_folder(resume=True, seed=4)
     resumed = run_in_folder(resume=True, progress=seen.append)
-    assert [p.chunks_done for p in seen[2:]] == [3, 4, 5]
-    assert_same_statistics(resumed, result.arrays())
+    assert [p.chunks_done for p in seen if p.call_s == 0] == [3, 4, 5]  # not heartbeats
+    assert [p.samples_done for p in seen if p.call_s == 0] == [24, 32, 40]  # the resumed 16 counted
+    assert_same_statistics(resumed, result_arrays(result))
     assert len(list((tmp_path / "trajectories").iterdir())) == 5
 
 

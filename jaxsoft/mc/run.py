@@ -1,11 +1,18 @@
 """`montecarlo`: many rollouts under sampled parameters, states and inputs, streamed in
-chunks, sharded over the local devices and split over JAX processes."""
+chunks, sharded over the local devices and split over JAX processes.
+
+A run is a short composition of named steps, each handing a typed value to the next:
+`_sampler` (`Sampler`: what sample i is drawn from) -> `_plan` (`RunPlan`: batch, units,
+chunks, devices) -> `_compile` (the sharded call: first unit -> `Rollouts`) ->
+`_open_folder` (`RunFolder` and a saved state to resume) -> `_pilot` (histogram edges) ->
+`_run_chunks` (the chunk loop, checkpoints, progress) -> `_result` (`MonteCarloResult`).
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -13,11 +20,15 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxsoft.integrate import NONFINITE, NONPOSITIVE_LENGTH, OK, STATUS_MESSAGES, _step_count, simulate
+from jaxsoft.integrate import OK, STATUS_MESSAGES, _step_count, simulate
 from jaxsoft.mc import storage
+from jaxsoft.mc.progress import Meter, Progress
+from jaxsoft.mc.result import CAUSES, Failure, MonteCarloResult
 from jaxsoft.mc.sampling import draw_sample, normalize_inputs, normalize_param_dists
 from jaxsoft.mc.stats import Accumulator, histogram_edges, quantiles_from_histogram
-from jaxsoft.params import _FIELDS
+from jaxsoft.params import _FIELDS, Params
+
+__all__ = ["Failure", "MonteCarloResult", "Progress", "channel_names", "load_trajectories", "montecarlo"]
 
 # Host memory per unit of `batch_size` samples that the automatic batch size aims for.
 _UNIT_BYTES = 256 * 2**20
@@ -29,107 +40,204 @@ _MAX_FAILED_LISTED = 20
 _PILOT_SAMPLES = 256
 
 
-@dataclasses.dataclass(frozen=True)
-class Progress:
-    """Passed to the `progress` callback after each chunk (counts are this process's)."""
-
-    chunks_done: int
-    n_chunks: int
-    samples_done: int
-    n_samples: int
-    elapsed_s: float
-    rollouts_per_s: float
-    eta_s: float
-
-
-@dataclasses.dataclass(frozen=True)
-class MonteCarloResult:
-    """Statistics of a Monte-Carlo run over the successful rollouts.
-
-    - `t` `(T,)` s; `channels`: names of the C channels (`d1..dN, kappa1..kappaN,
-      tip_x, tip_z`); `mean`, `std` (sample std, ddof 1), `min`, `max` `(T, C)`;
-    - `quantiles`: levels `(Q,)`, `quantile_values` `(Q, T, C)` (histogram estimates,
-      error at most `bin_width` `(T, C)` inside the histogram range `[hist_lo, hist_hi]`
-      `(T, C)`, see `jaxsoft.mc.stats`);
-    - `final_counts` `(C, n_bins + 2)` and `final_edges` `(C, n_bins + 3)`: the histogram at
-      the last time (under/overflow bins bounded by the exact min and max);
-    - `n_samples`, `n_ok`, `failures` (`{status name: count}`), `failed_samples` (the
-      first failed sample indices), and the run settings.
-    """
-
-    t: np.ndarray
-    channels: tuple
-    n_samples: int
-    n_ok: int
-    failures: dict
-    failed_samples: tuple
-    mean: np.ndarray
-    std: np.ndarray
-    min: np.ndarray
-    max: np.ndarray
-    quantiles: tuple
-    quantile_values: np.ndarray
-    bin_width: np.ndarray
-    hist_lo: np.ndarray
-    hist_hi: np.ndarray
-    final_counts: np.ndarray
-    final_edges: np.ndarray
-    settings: dict
-
-    def quantile(self, level):
-        """The estimate `(T, C)` of one of the computed quantile levels."""
-        matches = [k for k, q in enumerate(self.quantiles) if abs(q - level) < 1e-12]
-        if not matches:
-            raise ValueError(f"quantile {level} was not computed (levels: {self.quantiles})")
-        return self.quantile_values[matches[0]]
-
-    def summary(self):
-        """A JSON-ready dict: counts, settings and the end-of-run statistics per channel."""
-        final = {
-            name: {
-                "mean": float(self.mean[-1, c]),
-                "std": float(self.std[-1, c]),
-                "min": float(self.min[-1, c]),
-                "max": float(self.max[-1, c]),
-                "quantiles": {
-                    f"{q:g}": float(self.quantile_values[k, -1, c]) for k, q in enumerate(self.quantiles)
-                },
-                "quantile_error_bound": float(self.bin_width[-1, c]),
-            }
-            for c, name in enumerate(self.channels)
-        }
-        return {
-            "n_samples": self.n_samples,
-            "n_ok": self.n_ok,
-            "failures": self.failures,
-            "failed_samples": list(self.failed_samples),
-            "t1": float(self.t[-1]),
-            "final": final,
-            "settings": self.settings,
-        }
-
-    def arrays(self):
-        """The statistics as a dict of arrays (for `np.savez`)."""
-        return {
-            "t": self.t,
-            "channels": np.array(self.channels),
-            "mean": self.mean,
-            "std": self.std,
-            "min": self.min,
-            "max": self.max,
-            "quantiles": np.array(self.quantiles),
-            "quantile_values": self.quantile_values,
-            "bin_width": self.bin_width,
-            "hist_lo": self.hist_lo,
-            "hist_hi": self.hist_hi,
-            "final_counts": self.final_counts,
-            "final_edges": self.final_edges,
-        }
-
-
 def channel_names(n_sections):
     n = range(1, n_sections + 1)
     return tuple([f"d{i}" for i in n] + [f"kappa{i}" for i in n] + ["tip_x", "tip_z"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Sampler:
+    """What sample i is drawn from (`draw_sample` with `fold_in(key, i)`): the nominal
+    `base_params`, `q0`, `qd0` `(2N,)`, their distributions, the inputs and the dtype."""
+
+    key: jax.Array
+    base_params: Params
+    dists: list
+    q0: jax.Array
+    qd0: jax.Array
+    q0_dist: object
+    qd0_dist: object
+    input_fn: Callable
+    dtype: np.dtype
+
+    def draw(self, index):
+        """`(params, q0, qd0, inputs)` of sample `index`."""
+        return draw_sample(
+            self.key, index, self.base_params, self.dists, self.q0, self.qd0, self.q0_dist, self.qd0_dist,
+            self.input_fn, self.dtype,
+        )  # fmt: skip
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Rollouts:
+    """A batch of B rollouts: `q` `(B, T, 2N)`, `tip` `(B, T, 2)` (x, z, m), status `code`,
+    first failed `step` and its `time` (s) `(B,)`, the sampled `params` (`Params` of `(B, ...)`
+    arrays) and, when trajectories are stored, `qd`, `tau` `(B, T, 2N)` (else None)."""
+
+    q: jax.Array
+    tip: jax.Array
+    code: jax.Array
+    step: jax.Array
+    time: jax.Array
+    params: Params
+    qd: jax.Array | None = None
+    tau: jax.Array | None = None
+
+    def rows(self, rows):
+        return jax.tree_util.tree_map(lambda a: a[rows], self)
+
+    def channels(self):
+        """`(B, T, C)`: the joints, then the tip (the channels of `channel_names`)."""
+        return np.concatenate([self.q, self.tip], axis=-1)
+
+    def file_arrays(self):
+        """The arrays of a trajectory file (`jaxsoft.mc.storage`): `q`, `tip`, `code`, `step`,
+        `time`, `param_<field>`, and `qd`, `tau` if stored."""
+        arrays = {"q": self.q, "tip": self.tip, "code": self.code, "step": self.step, "time": self.time}
+        arrays |= {f"param_{name}": getattr(self.params, name) for name in _FIELDS}
+        return arrays | ({"qd": self.qd, "tau": self.tau} if self.qd is not None else {})
+
+
+@dataclasses.dataclass(frozen=True)
+class RunPlan:
+    """How the samples are cut: unit u is samples `[u B, (u + 1) B)` (`B = batch_size`, the
+    compiled batch per device); a call runs `n_devices` consecutive units, one per device; a
+    chunk (`chunk_size` samples, a multiple of B) is the unit of checkpointing; this process
+    runs chunks `my_chunks` of `n_chunks`."""
+
+    n_samples: int
+    batch_size: int
+    chunk_size: int
+    devices: tuple
+    process: int
+    n_processes: int
+
+    @property
+    def n_devices(self):
+        return len(self.devices)
+
+    @property
+    def platform(self):
+        return self.devices[0].platform
+
+    @property
+    def units_per_chunk(self):
+        return self.chunk_size // self.batch_size
+
+    @property
+    def n_units(self):
+        return math.ceil(self.n_samples / self.batch_size)
+
+    @property
+    def n_chunks(self):
+        return math.ceil(self.n_units / self.units_per_chunk)
+
+    @property
+    def my_chunks(self):
+        share = lambda p: p * self.n_chunks // self.n_processes
+        return range(share(self.process), share(self.process + 1))
+
+    def samples_in(self, chunks):
+        """How many samples chunks `chunks` (a range) hold."""
+        return max(0, min(self.n_samples, chunks.stop * self.chunk_size) - chunks.start * self.chunk_size)
+
+    def calls(self, chunk):
+        """The first unit of each call that chunk `chunk` needs."""
+        first = chunk * self.units_per_chunk
+        return range(first, min(first + self.units_per_chunk, self.n_units), self.n_devices)
+
+    def units(self, call_first, stop=None):
+        """`(unit, rows)` for the units of the call at `call_first` before unit `stop`
+        (default: all that exist): its rows of the call's outputs."""
+        stop = self.n_units if stop is None else min(stop, self.n_units)
+        b = self.batch_size
+        return [
+            (u, slice((u - call_first) * b, (u - call_first) * b + min(b, self.n_samples - u * b)))
+            for u in range(call_first, min(call_first + self.n_devices, stop))
+        ]
+
+
+def _positive_int(value, name):
+    if isinstance(value, bool) or int(value) != value or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _auto_batch(n_samples, n_saves, n_channels, n_joints, itemsize, platform, n_devices=1):
+    # Device: q, qd, tau and the state per saved sample; host: the outputs and their channels
+    # (float64 temporaries come in blocks of a fixed size, `stats.BLOCK`). A run smaller than
+    # one call over every device gets a batch that just covers it (no idle rollouts).
+    per_sample = n_saves * (4 * n_joints * itemsize + 2 * n_channels * itemsize)
+    cap = _MAX_BATCH.get(platform, _MAX_BATCH_ACCELERATOR)
+    return int(max(1, min(cap, _UNIT_BYTES // per_sample, math.ceil(n_samples / n_devices))))
+
+
+def _sampler(model, base_params, seed, param_dists, q0, qd0, q0_dist, qd0_dist, inputs, dtype):
+    """Step 1: the checked, dtype-converted sampling arguments."""
+    model.check_params(base_params)
+    n, n_joints = model.n_sections, 2 * model.n_sections
+    if dtype is None:
+        dtype = jnp.asarray(q0).dtype if q0 is not None else jnp.asarray(base_params.kb).dtype
+    dtype = jnp.dtype(dtype)
+    base_params = base_params.astype(dtype)
+    q0 = (
+        jnp.concatenate([base_params.rest_length, jnp.zeros(n, dtype)])
+        if q0 is None
+        else jnp.asarray(q0, dtype)
+    )
+    qd0 = jnp.zeros(n_joints, dtype) if qd0 is None else jnp.asarray(qd0, dtype)
+    if q0.shape != (n_joints,) or qd0.shape != (n_joints,):
+        raise ValueError(f"q0 and qd0 must have shape ({n_joints},), got {q0.shape} and {qd0.shape}")
+    dists, input_fn = normalize_param_dists(param_dists), normalize_inputs(inputs)
+    key = jax.random.key(int(seed))
+    return Sampler(key, base_params, dists, q0, qd0, q0_dist, qd0_dist, input_fn, dtype)
+
+
+def _plan(model, n_samples, n_times, dtype, batch_size, chunk_size):
+    """Step 2: batch size (default: from memory), chunks, devices and this process's share."""
+    devices = tuple(jax.local_devices())
+    n_joints = 2 * model.n_sections
+    if batch_size is None:
+        batch_size = _auto_batch(
+            n_samples, n_times, n_joints + 2, n_joints, dtype.itemsize, devices[0].platform, len(devices)
+        )
+    batch_size = _positive_int(batch_size, "batch_size")
+    chunk_size = len(devices) * batch_size if chunk_size is None else _positive_int(chunk_size, "chunk_size")
+    if chunk_size % batch_size:
+        raise ValueError(f"chunk_size ({chunk_size}) must be a multiple of batch_size ({batch_size})")
+    return RunPlan(n_samples, batch_size, chunk_size, devices, jax.process_index(), jax.process_count())
+
+
+def _compile(model, sampler, plan, *, dt, t1, save_every, store_trajectories):
+    """Step 3: `start(first_unit)`: dispatches the rollouts of units `[first_unit,
+    first_unit + n_devices)`, one unit per device, and returns their `Rollouts` (on the
+    devices, being computed)."""
+
+    def rollout(index):
+        params, q_init, qd_init, inputs = sampler.draw(index)
+        traj = simulate(
+            model, params, q_init, qd_init, inputs, dt=dt, t1=t1, save_every=save_every, batched=True
+        )
+        tip = jax.vmap(lambda q: model.backbone(q, 1.0))(traj.q)
+        stored = {"qd": traj.qd, "tau": traj.tau} if store_trajectories else {}
+        status = traj.status
+        return Rollouts(traj.q, tip, status.code, status.step, status.time, params, **stored)
+
+    sharding = NamedSharding(Mesh(np.array(plan.devices), ("batch",)), PartitionSpec("batch"))
+    call = jax.jit(jax.vmap(rollout), in_shardings=sharding, out_shardings=sharding)
+    per_call = plan.n_devices * plan.batch_size
+
+    def start(first_unit):
+        indices = first_unit * plan.batch_size + np.arange(per_call, dtype=np.int32)
+        return call(jax.device_put(indices, sharding))
+
+    return start
+
+
+def _fetch(start, first_unit, meter):
+    """Host copies of the `Rollouts` of the call at `first_unit` (reporting progress meanwhile)."""
+    return meter.run(lambda: jax.tree_util.tree_map(np.asarray, start(first_unit)))
 
 
 def _describe(value):
@@ -148,18 +256,134 @@ def _describe(value):
     return getattr(value, "__qualname__", type(value).__name__)
 
 
-def _auto_batch(n_samples, n_saves, n_channels, n_joints, itemsize, platform):
-    # Device: q, qd, tau and the state per saved sample; host: the outputs and their channels
-    # (float64 temporaries come in blocks of a fixed size, `stats.BLOCK`).
-    per_sample = n_saves * (4 * n_joints * itemsize + 2 * n_channels * itemsize)
-    cap = _MAX_BATCH.get(platform, _MAX_BATCH_ACCELERATOR)
-    return int(max(1, min(cap, _UNIT_BYTES // per_sample, n_samples)))
+@dataclasses.dataclass(frozen=True)
+class RunFolder:
+    """The run folder of a run (see `jaxsoft.mc.storage`): this process's `state_file`, the
+    run's `fingerprint` (what a resume must match) and whether trajectories are stored."""
+
+    out: Path
+    state_file: Path
+    fingerprint: dict
+    store_trajectories: bool
+
+    def save_chunk(self, chunk, parts, t):
+        """Chunk `chunk`'s trajectories from `parts`: `(indices, Rollouts)` on the host."""
+        arrays = [{"index": index} | rollouts.file_arrays() for index, rollouts in parts]
+        merged = {name: np.concatenate([a[name] for a in arrays]) for name in arrays[0]}
+        storage.save_npz(storage.trajectory_path(self.out, chunk), merged | {"t": t})
+
+    def save_state(self, acc, done):
+        storage.save_state(self.state_file, self.fingerprint, acc.state() | {"done": done})
 
 
-def _positive_int(value, name):
-    if isinstance(value, bool) or int(value) != value or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
+def _open_folder(out, plan, fingerprint, *, resume, overwrite, store_trajectories):
+    """Step 4: the `RunFolder` (None without `out`) and the saved state to resume from (None
+    for a fresh run, whose stale files are removed)."""
+    if out is None:
+        return None, None
+    folder = RunFolder(Path(out), storage.state_path(out, plan.process, plan.n_processes), fingerprint,
+                       bool(store_trajectories))  # fmt: skip
+    previous = sorted(folder.out.glob("state_p*of*.npz"))
+    if previous and not (resume or overwrite):
+        raise FileExistsError(
+            f"{out} holds a Monte-Carlo run: resume it, or choose another folder, or overwrite"
+        )
+    saved = None
+    if resume and previous:
+        if not any(p.name.endswith(f"of{plan.n_processes}.npz") for p in previous):
+            raise ValueError(
+                f"{out}: cannot resume, the run used another number of processes ({previous[0].name})"
+            )
+        if folder.state_file.exists():
+            saved = storage.load_state(folder.state_file, fingerprint)
+    if saved is None and plan.process == 0:
+        storage.remove_stale(out, plan.n_chunks, plan.n_processes, keep_trajectories=store_trajectories)
+    return folder, saved
+
+
+def _pilot(start, plan, n_bins, meter):
+    """Step 5: histogram edges from the first samples (the same on every process and device
+    count), and the calls this process would make anyway, kept for its chunks."""
+    # The first unit of each call of this process's chunks -> the end of that call's chunk.
+    planned = {c: plan.calls(k).stop for k in plan.my_chunks for c in plan.calls(k)}
+    n_pilot = min(plan.n_samples, max(plan.batch_size, _PILOT_SAMPLES))
+    pilot, cached = [], {}
+    for call_first in range(0, math.ceil(n_pilot / plan.batch_size), plan.n_devices):
+        rollouts = _fetch(start, call_first, meter)
+        rows = slice(0, min(plan.n_devices * plan.batch_size, n_pilot - call_first * plan.batch_size))
+        ok = rollouts.code[rows] == OK
+        pilot.append(rollouts.rows(rows).channels()[ok].astype(np.float64))
+        if call_first in planned:
+            cached[call_first] = rollouts
+            units = plan.units(call_first, planned[call_first])
+            meter.call_done(sum(r.stop - r.start for _, r in units), report=False)
+    lo, hi = histogram_edges(np.concatenate(pilot), n_bins)
+    return Accumulator(lo, hi, n_bins, len(STATUS_MESSAGES), _MAX_FAILED_LISTED), cached
+
+
+def _run_chunks(start, plan, acc, done, cached, folder, meter, t):
+    """Step 6: this process's chunks from the `done`-th on, each call's units added to `acc`
+    in unit order, the chunk's trajectories and then the state saved after each chunk."""
+    for chunk in plan.my_chunks[done:]:
+        calls, parts = plan.calls(chunk), []
+        for call_first in calls:
+            fresh = call_first not in cached
+            rollouts = cached.pop(call_first) if not fresh else _fetch(start, call_first, meter)
+            units = plan.units(call_first, calls.stop)
+            for unit, rows in units:
+                part = rollouts.rows(rows)
+                index = unit * plan.batch_size + np.arange(rows.stop - rows.start)
+                acc.add(unit, index, part.channels(), part.code, OK, part.step, part.time)
+                if folder is not None and folder.store_trajectories:
+                    parts.append((index, part))
+            if fresh:
+                meter.call_done(sum(r.stop - r.start for _, r in units), report=call_first != calls[-1])
+            del rollouts, part  # free this call's host copies before the next call returns
+        if parts:
+            folder.save_chunk(chunk, parts, t)
+        if folder is not None:
+            folder.save_state(acc, chunk - plan.my_chunks.start + 1)
+        meter.chunk_done()
+    return acc
+
+
+def _result(acc, plan, t, channels, quantiles, settings):
+    """Step 7: every process's accumulator combined, and the statistics it holds."""
+    acc = acc.combined(lambda array: _gather(array, plan.n_processes), plan.n_processes)
+    total = acc.tree.total(acc.lo.shape)
+    lo, hi, counts, vmin, vmax, n_bins = acc.lo, acc.hi, acc.counts, acc.vmin, acc.vmax, acc.n_bins
+    std = np.sqrt(total.m2 / (total.n - 1)) if total.n > 1 else np.full_like(total.m2, np.nan)
+    mean = total.mean if total.n > 0 else np.full_like(total.mean, np.nan)
+    frac = np.arange(n_bins + 1) / n_bins
+    final_edges = np.concatenate(
+        [np.minimum(vmin[-1], lo[-1])[:, None], lo[-1][:, None] + (hi[-1] - lo[-1])[:, None] * frac,
+         np.maximum(vmax[-1], hi[-1])[:, None]], axis=1,
+    )  # fmt: skip
+    first_failures = tuple(
+        Failure(int(i), CAUSES[int(code)], int(step), float(time))
+        for i, code, step, time in zip(acc.failed, acc.failed_code, acc.failed_step, acc.failed_time)
+    )
+    return MonteCarloResult(
+        t=t,
+        channels=channels,
+        n_samples=plan.n_samples,
+        n_ok=int(total.n),
+        failures={name: int(acc.codes[code]) for code, name in CAUSES.items()},
+        failed_samples=tuple(int(i) for i in acc.failed),
+        mean=mean,
+        std=std,
+        min=np.where(np.isfinite(vmin), vmin, np.nan),
+        max=np.where(np.isfinite(vmax), vmax, np.nan),
+        quantiles=quantiles,
+        quantile_values=quantiles_from_histogram(counts, lo, hi, vmin, vmax, quantiles),
+        bin_width=(hi - lo) / n_bins,
+        hist_lo=lo,
+        hist_hi=hi,
+        final_counts=counts[-1],
+        final_edges=final_edges,
+        settings=settings,
+        first_failures=first_failures,
+    )
 
 
 def _gather(array, n_processes):
@@ -219,8 +443,9 @@ def montecarlo(
     - `quantiles`, `n_bins`: levels to estimate and histogram bins per time and channel.
     - `out`: run folder (checkpoints, and trajectories if `store_trajectories`); with
       `resume` an interrupted run continues; an existing run is kept unless `overwrite`.
-    - `progress`: called with a `Progress` after each chunk (raising stops the run; a
-      run folder keeps the finished chunks).
+    - `progress`: called with a `Progress` after each compiled call and each chunk, and at
+      least every 2 s while a call runs (raising stops the run; a run folder keeps the
+      finished chunks).
     - `dtype`: float dtype of the rollouts (default: that of `q0`, else of the params).
     - `describe`: JSON-ready description of what the arguments cannot show (e.g. the
       run file behind a signal), stored with the checkpoints: a resume must match it.
@@ -229,201 +454,47 @@ def montecarlo(
     own devices and every process returns the combined result.
     """
     n_samples = _positive_int(n_samples, "n_samples")
-    model.check_params(base_params)
-    n, n_joints = model.n_sections, 2 * model.n_sections
-    if dtype is None:
-        dtype = jnp.asarray(q0).dtype if q0 is not None else jnp.asarray(base_params.kb).dtype
-    dtype = jnp.dtype(dtype)
-    base_params = base_params.astype(dtype)
-    q0 = (
-        jnp.concatenate([base_params.rest_length, jnp.zeros(n, dtype)])
-        if q0 is None
-        else jnp.asarray(q0, dtype)
-    )
-    qd0 = jnp.zeros(n_joints, dtype) if qd0 is None else jnp.asarray(qd0, dtype)
-    if q0.shape != (n_joints,) or qd0.shape != (n_joints,):
-        raise ValueError(f"q0 and qd0 must have shape ({n_joints},), got {q0.shape} and {qd0.shape}")
+    sampler = _sampler(model, base_params, seed, param_dists, q0, qd0, q0_dist, qd0_dist, inputs, dtype)
+    dtype = sampler.dtype
     quantiles = tuple(float(q) for q in quantiles)
     if not all(0.0 <= q <= 1.0 for q in quantiles):
         raise ValueError(f"quantiles must lie in [0, 1], got {quantiles}")
     n_bins = _positive_int(n_bins, "n_bins")
     if (store_trajectories or resume) and out is None:
         raise ValueError("store_trajectories and resume need a run folder: give out=DIR")
-    dists = normalize_param_dists(param_dists)
-    input_fn = normalize_inputs(inputs)
-    key = jax.random.key(int(seed))
-
-    def rollout(index):
-        params, q_init, qd_init, sample_inputs = draw_sample(
-            key, index, base_params, dists, q0, qd0, q0_dist, qd0_dist, input_fn, dtype
-        )
-        traj = simulate(model, params, q_init, qd_init, sample_inputs, dt=dt, t1=t1, save_every=save_every, batched=True)
-        tip = jax.vmap(lambda q: model.backbone(q, 1.0))(traj.q)
-        result = {
-            "q": traj.q,
-            "tip": tip,
-            "code": traj.status.code,
-            "step": traj.status.step,
-            "time": traj.status.time,
-        }
-        result |= {f"param_{name}": getattr(params, name) for name in _FIELDS}
-        if store_trajectories:
-            result |= {"qd": traj.qd, "tau": traj.tau}
-        return result
-
     n_times = _step_count(dt, t1, save_every)[1] + 1  # validates dt, t1 and save_every
     t = np.asarray(jnp.arange(n_times, dtype=dtype) * jnp.asarray(dt * save_every, dtype), float)
-    channels = channel_names(n)
-    n_channels = len(channels)
-
-    devices = jax.local_devices()
-    n_devices = len(devices)
-    if batch_size is None:
-        batch_size = _auto_batch(
-            n_samples, n_times, n_channels, n_joints, dtype.itemsize, devices[0].platform
-        )
-    batch_size = _positive_int(batch_size, "batch_size")
-    chunk_size = n_devices * batch_size if chunk_size is None else _positive_int(chunk_size, "chunk_size")
-    if chunk_size % batch_size:
-        raise ValueError(f"chunk_size ({chunk_size}) must be a multiple of batch_size ({batch_size})")
-    units_per_chunk = chunk_size // batch_size
-    n_units = math.ceil(n_samples / batch_size)
-    n_chunks = math.ceil(n_units / units_per_chunk)
-    process, n_processes = jax.process_index(), jax.process_count()
-    my_chunks = range(process * n_chunks // n_processes, (process + 1) * n_chunks // n_processes)
-
-    mesh = Mesh(np.array(devices), ("batch",))
-    sharding = NamedSharding(mesh, PartitionSpec("batch"))
-    call = jax.jit(jax.vmap(rollout), in_shardings=sharding, out_shardings=sharding)
-    per_call = n_devices * batch_size
-
-    def run_units(first_unit):
-        """Host copies of the rollouts of units `[first_unit, first_unit + n_devices)`."""
-        indices = jax.device_put(first_unit * batch_size + np.arange(per_call, dtype=np.int32), sharding)
-        return jax.tree_util.tree_map(np.asarray, call(indices))
-
-    def channels_of(outputs, rows):
-        return np.concatenate([outputs["q"][rows], outputs["tip"][rows]], axis=-1)
+    plan = _plan(model, n_samples, n_times, dtype, batch_size, chunk_size)
+    start = _compile(
+        model, sampler, plan, dt=dt, t1=t1, save_every=save_every, store_trajectories=store_trajectories
+    )
 
     fingerprint = {
         "n_samples": n_samples, "seed": int(seed), "dt": float(dt), "t1": float(t1), "save_every": int(save_every),
-        "batch_size": batch_size, "chunk_size": chunk_size, "n_bins": n_bins, "dtype": dtype.name,
-        "model": repr(model), "base_params": _describe({f: getattr(base_params, f) for f in _FIELDS}),
-        "param_dists": _describe(param_dists), "q0": _describe(q0), "qd0": _describe(qd0),
+        "batch_size": plan.batch_size, "chunk_size": plan.chunk_size, "n_bins": n_bins, "dtype": dtype.name,
+        "model": repr(model), "base_params": _describe({f: getattr(sampler.base_params, f) for f in _FIELDS}),
+        "param_dists": _describe(param_dists), "q0": _describe(sampler.q0), "qd0": _describe(sampler.qd0),
         "q0_dist": _describe(q0_dist), "qd0_dist": _describe(qd0_dist), "inputs": _describe(inputs),
-        "store_trajectories": bool(store_trajectories), "n_processes": n_processes, "describe": _describe(describe),
+        "store_trajectories": bool(store_trajectories), "n_processes": plan.n_processes, "describe": _describe(describe),
     }  # fmt: skip
-    state_file = storage.state_path(out, process, n_processes) if out is not None else None
-    saved = None
-    previous = sorted(Path(out).glob("state_p*of*.npz")) if out is not None else []
-    if previous and not (resume or overwrite):
-        raise FileExistsError(
-            f"{out} holds a Monte-Carlo run: resume it, or choose another folder, or overwrite"
-        )
-    if resume and previous:
-        if not any(p.name.endswith(f"of{n_processes}.npz") for p in previous):
-            raise ValueError(
-                f"{out}: cannot resume, the run used another number of processes ({previous[0].name})"
-            )
-        if state_file.exists():
-            saved = storage.load_state(state_file, fingerprint)
-
-    if out is not None and saved is None and process == 0:
-        storage.remove_stale(out, n_chunks, n_processes, keep_trajectories=store_trajectories)
-    start = time.perf_counter()  # the pilot's calls are part of the chunks' work
-    cached = {}
+    folder, saved = _open_folder(
+        out, plan, fingerprint, resume=resume, overwrite=overwrite, store_trajectories=store_trajectories
+    )
+    done = 0 if saved is None else int(saved["done"])
+    mine = plan.my_chunks
+    meter = Meter(progress, len(mine), plan.samples_in(mine), done, plan.samples_in(mine[:done]))
     if saved is None:
-        # Histogram edges from the first samples (the same on every process and device count);
-        # the calls this process would make anyway are kept for its chunks.
-        planned = {
-            c
-            for k in my_chunks
-            for c in range(k * units_per_chunk, min((k + 1) * units_per_chunk, n_units), n_devices)
-        }
-        n_pilot = min(n_samples, max(batch_size, _PILOT_SAMPLES))
-        pilot = []
-        for call_first in range(0, math.ceil(n_pilot / batch_size), n_devices):
-            outputs = run_units(call_first)
-            rows = slice(0, min(per_call, n_pilot - call_first * batch_size))
-            pilot.append(channels_of(outputs, rows)[outputs["code"][rows] == OK].astype(np.float64))
-            if call_first in planned:
-                cached[call_first] = outputs
-        lo, hi = histogram_edges(np.concatenate(pilot), n_bins)
-        acc, done = Accumulator(lo, hi, n_bins, len(STATUS_MESSAGES), _MAX_FAILED_LISTED), 0
+        acc, cached = _pilot(start, plan, n_bins, meter)
     else:
-        acc, done = Accumulator.from_state(saved, _MAX_FAILED_LISTED), int(saved["done"])
-
-    fresh_samples = 0
-    for position, chunk in enumerate(my_chunks):
-        if position < done:
-            continue
-        first = chunk * units_per_chunk
-        last = min(first + units_per_chunk, n_units)
-        stored = []
-        for call_first in range(first, last, n_devices):
-            outputs = cached.pop(call_first, None) or run_units(call_first)
-            for k in range(min(n_devices, last - call_first)):
-                unit = call_first + k
-                rows = slice(k * batch_size, min(batch_size, n_samples - unit * batch_size) + k * batch_size)
-                x, code = channels_of(outputs, rows), outputs["code"][rows]
-                index = unit * batch_size + np.arange(x.shape[0])
-                acc.add(unit, index, x, code, OK)
-                fresh_samples += x.shape[0]
-                if store_trajectories:
-                    stored.append({"index": index} | {k_: v[rows] for k_, v in outputs.items()})
-            del outputs, x  # free this call's host copies before the next call returns
-        if store_trajectories:
-            arrays = {k_: np.concatenate([s[k_] for s in stored]) for k_ in stored[0]}
-            storage.save_npz(storage.trajectory_path(out, chunk), arrays | {"t": t})
-        done = position + 1
-        if state_file is not None:
-            storage.save_state(state_file, fingerprint, acc.state() | {"done": done})
-        if progress is not None:
-            elapsed = time.perf_counter() - start
-            rate = fresh_samples / elapsed if elapsed > 0 else float("nan")
-            samples_done = min(n_samples, (chunk + 1) * chunk_size) - my_chunks.start * chunk_size
-            my_total = min(n_samples, my_chunks.stop * chunk_size) - my_chunks.start * chunk_size
-            eta = (my_total - samples_done) / rate if rate > 0 else float("nan")
-            progress(Progress(done, len(my_chunks), samples_done, my_total, elapsed, rate, eta))
-
-    acc = acc.combined(lambda array: _gather(array, n_processes), n_processes)
-    total = acc.tree.total((n_times, n_channels))
-    lo, hi, counts, vmin, vmax = acc.lo, acc.hi, acc.counts, acc.vmin, acc.vmax
-    std = np.sqrt(total.m2 / (total.n - 1)) if total.n > 1 else np.full_like(total.m2, np.nan)
-    mean = total.mean if total.n > 0 else np.full_like(total.mean, np.nan)
-    values = quantiles_from_histogram(counts, lo, hi, vmin, vmax, quantiles)
-    frac = np.arange(n_bins + 1) / n_bins
-    final_edges = np.concatenate(
-        [np.minimum(vmin[-1], lo[-1])[:, None], lo[-1][:, None] + (hi[-1] - lo[-1])[:, None] * frac,
-         np.maximum(vmax[-1], hi[-1])[:, None]], axis=1,
-    )  # fmt: skip
+        acc, cached = Accumulator.from_state(saved, _MAX_FAILED_LISTED), {}
+    acc = _run_chunks(start, plan, acc, done, cached, folder, meter, t)
     settings = {
         "seed": int(seed), "dt": float(dt), "t1": float(t1), "save_every": int(save_every), "dtype": dtype.name,
-        "batch_size": batch_size, "chunk_size": chunk_size, "n_chunks": n_chunks, "n_bins": n_bins,
-        "n_devices": n_devices, "n_processes": n_processes, "platform": devices[0].platform,
+        "batch_size": plan.batch_size, "chunk_size": plan.chunk_size, "n_chunks": plan.n_chunks, "n_bins": n_bins,
+        "n_devices": plan.n_devices, "n_processes": plan.n_processes, "platform": plan.platform,
         "model": repr(model),
     }  # fmt: skip
-    names = {NONFINITE: "nonfinite", NONPOSITIVE_LENGTH: "nonpositive_length"}
-    return MonteCarloResult(
-        t=t,
-        channels=channels,
-        n_samples=n_samples,
-        n_ok=int(total.n),
-        failures={name: int(acc.codes[code]) for code, name in names.items()},
-        failed_samples=tuple(int(i) for i in acc.failed),
-        mean=mean,
-        std=std,
-        min=np.where(np.isfinite(vmin), vmin, np.nan),
-        max=np.where(np.isfinite(vmax), vmax, np.nan),
-        quantiles=quantiles,
-        quantile_values=values,
-        bin_width=(hi - lo) / n_bins,
-        hist_lo=lo,
-        hist_hi=hi,
-        final_counts=counts[-1],
-        final_edges=final_edges,
-        settings=settings,
-    )
+    return _result(acc, plan, t, channel_names(model.n_sections), quantiles, settings)
 
 
 def load_trajectories(out):

@@ -140,12 +140,16 @@ def quantiles_from_histogram(counts, lo, hi, vmin, vmax, quantiles):
 
 
 BLOCK = 128  # samples per float64 reduction block in `Accumulator.add`
+# The record of each listed failed sample, one array per item (see `Accumulator`).
+_FAILED = ("failed", "failed_code", "failed_step", "failed_time")
 
 
 class Accumulator:
     """Everything streamed so far over samples `x` `(b, T, C)`: the moments tree, the
     histogram on edges `lo`, `hi` `(T, C)`, exact extrema (over successful rollouts), the
-    count of each status code and the first `n_listed` failed sample indices."""
+    count of each status code and the first `n_listed` failed samples: their indices
+    `failed`, codes `failed_code`, first failed steps `failed_step` (int64) and times
+    `failed_time` (s, float64), in sample order."""
 
     def __init__(self, lo, hi, n_bins, n_codes, n_listed=20):
         self.lo, self.hi, self.n_bins, self.n_listed = lo, hi, n_bins, n_listed
@@ -153,12 +157,14 @@ class Accumulator:
         self.counts = np.zeros(lo.shape + (n_bins + 2,), np.int64)
         self.vmin, self.vmax = np.full(lo.shape, np.inf), np.full(lo.shape, -np.inf)
         self.codes = np.zeros(n_codes, np.int64)
-        self.failed = np.zeros(0, np.int64)
+        self.failed = self.failed_code = self.failed_step = np.zeros(0, np.int64)
+        self.failed_time = np.zeros(0, np.float64)
 
-    def add(self, unit, index, x, code, ok_code=0):
+    def add(self, unit, index, x, code, ok_code=0, step=None, time=None):
         """Unit `unit`: samples `index` `(b,)`, values `x` `(b, T, C)` (any float dtype), status
-        `code` `(b,)`. The successful samples are converted to float64 and reduced `BLOCK` at a
-        time (their moments merged in order), so host memory does not grow with `b`."""
+        `code` `(b,)`, first failed `step` and its `time` `(b,)` (default -1 and NaN). The
+        successful samples are converted to float64 and reduced `BLOCK` at a time (their
+        moments merged in order), so host memory does not grow with `b`."""
         ok = code == ok_code
         moments = None
         for start in range(0, max(x.shape[0], 1), BLOCK):
@@ -171,9 +177,15 @@ class Accumulator:
                 self.vmax = np.maximum(self.vmax, block.max(axis=0))
         self.tree.push(0, unit, moments)
         self.codes += np.bincount(code, minlength=len(self.codes))[: len(self.codes)]
-        self.failed = np.concatenate([self.failed, index[~ok]])[: self.n_listed]
+        step = np.full(code.shape, -1) if step is None else step
+        time = np.full(code.shape, np.nan) if time is None else time
+        for name, new in zip(_FAILED, (index, code, step, time)):
+            old = getattr(self, name)
+            setattr(
+                self, name, np.concatenate([old, np.asarray(new)[~ok].astype(old.dtype)])[: self.n_listed]
+            )
 
-    _ARRAYS = ("lo", "hi", "counts", "vmin", "vmax", "codes", "failed")
+    _ARRAYS = ("lo", "hi", "counts", "vmin", "vmax", "codes", *_FAILED)
 
     def state(self):
         """The accumulator as a dict of arrays (for checkpoints)."""
@@ -186,6 +198,10 @@ class Accumulator:
 
     @classmethod
     def from_state(cls, arrays, n_listed=20):
+        """The accumulator of `state()`; `ValueError` naming what is missing otherwise."""
+        missing = [name for name in (*cls._ARRAYS, "tree_meta", "tree_mean", "tree_m2") if name not in arrays]
+        if missing:
+            raise ValueError(f"the saved state lacks {', '.join(missing)}")
         acc = cls(arrays["lo"], arrays["hi"], arrays["counts"].shape[-1] - 2, len(arrays["codes"]), n_listed)
         for name in cls._ARRAYS:
             setattr(acc, name, arrays[name])
@@ -210,8 +226,13 @@ class Accumulator:
         out.counts = gather(self.counts).sum(axis=0)
         out.vmin, out.vmax = gather(self.vmin).min(axis=0), gather(self.vmax).max(axis=0)
         out.codes = gather(self.codes).sum(axis=0)
-        failed = gather(
-            np.concatenate([self.failed, np.full(self.n_listed - len(self.failed), -1, np.int64)])
-        )
-        out.failed = np.sort(failed[failed >= 0])[: self.n_listed]
+        pad = self.n_listed - len(self.failed)
+        listed = [
+            gather(np.concatenate([a, np.full(pad, -1, a.dtype)])).ravel()
+            for a in (getattr(self, name) for name in _FAILED)
+        ]
+        keep = listed[0] >= 0
+        order = np.argsort(listed[0][keep], kind="stable")[: self.n_listed]
+        for name, values in zip(_FAILED, listed):
+            setattr(out, name, values[keep][order])
         return out

@@ -2,9 +2,11 @@
 per-chunk trajectory files, every file written atomically (temp file + `os.replace`).
 
 - `state_p{p}of{P}.npz`: everything process p has finished: the histogram edges, the
-  merged statistics of its finished chunks and how many of its chunks are done. It is
-  rewritten after each chunk, so a chunk counts as finished only once its statistics are
-  in it; an interrupted chunk is recomputed on resume.
+  merged statistics of its finished chunks (with the first failures: sample, cause, step,
+  time) and how many of its chunks are done. It is rewritten after each chunk, so a chunk
+  counts as finished only once its statistics are in it; an interrupted chunk is
+  recomputed on resume. Its `format` is `FORMAT`; a state of another format (format 1,
+  before failure steps and times were kept, has none) is refused with a clear error.
 - `trajectories/chunk_{k:06d}.npz`: the rollouts of chunk k (written before the state
   records the chunk).
 """
@@ -18,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from jaxsoft.io import write_atomic
+
+FORMAT = 2
 
 
 def state_path(out, process, n_processes):
@@ -35,14 +39,22 @@ def save_npz(path, arrays):
 
 
 def save_state(path, fingerprint, arrays):
-    save_npz(path, dict(arrays, fingerprint=np.array(json.dumps(fingerprint, sort_keys=True))))
+    fingerprint = np.array(json.dumps(fingerprint, sort_keys=True))
+    save_npz(path, dict(arrays, fingerprint=fingerprint, format=np.array(FORMAT)))
 
 
 def load_state(path, fingerprint):
-    """The arrays of a saved state; `ValueError` if it belongs to a different run."""
+    """The arrays of a saved state; `ValueError` if it belongs to a different run or has
+    another format."""
     with np.load(path) as data:
         saved = json.loads(str(data["fingerprint"]))
-        arrays = {k: data[k] for k in data.files if k != "fingerprint"}
+        arrays = {k: data[k] for k in data.files if k not in ("fingerprint", "format")}
+        version = int(data["format"]) if "format" in data.files else 1
+    if version != FORMAT:
+        raise ValueError(
+            f"{path}: cannot resume, the checkpoint has format {version} (this jaxsoft reads format {FORMAT}); "
+            "start the run again (overwrite=True, or `jaxsoft montecarlo --force`)"
+        )
     if saved != fingerprint:
         differ = sorted(k for k in set(saved) | set(fingerprint) if saved.get(k) != fingerprint.get(k))
         raise ValueError(f"{path}: cannot resume, the saved run differs in {', '.join(differ)}")
