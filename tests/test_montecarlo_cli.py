@@ -91,3 +91,46 @@ def test_bad_run_file_is_refused_with_a_clear_message(tmp_path, capsys, edit, me
     err = capsys.readouterr().err
     assert err.startswith("jaxsoft montecarlo: error:")
     assert re.search(message, err), err
+
+
+def _strict_json(path):
+    def refuse(constant):
+        raise ValueError(f"{path}: not strict JSON: {constant}")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def test_failed_rollouts_exit_1_with_first_failures_and_a_dt_hint(tmp_path, capsys):
+    # ke 1e6x stiffer: omega dt >> 2.8 at dt = 1 ms, every RK4 rollout diverges.
+    config = tmp_path / "mc.toml"
+    config.write_text(RUN_FILE.replace("ke = [50.0]", "ke = [5e7]"))
+    out = tmp_path / "out"
+    assert main(["montecarlo", str(config), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "24/24 rollouts failed (24 nonfinite); first failures:" in err
+    assert re.search(r"sample 0 failed at t = [0-9.e-]+ s \(step \d+\): the state diverged", err), err
+    assert re.search(r"omega dt = [0-9.e+]+: try a smaller dt \(<= [0-9.e-]+ s\)", err), err
+    assert "--allow-failures" in err
+    assert "state_p0of1.npz" in err and "--resume" in err  # the checkpoint is explained
+    summary = _strict_json(out / "summary.json")
+    assert summary["n_ok"] == 0 and summary["final"]["kappa1"]["mean"] is None
+    assert [f["sample"] for f in summary["first_failures"]] == list(range(20))
+    assert {f["cause"] for f in summary["first_failures"]} == {"nonfinite"}
+    assert all(0 < f["time_s"] <= 0.02 for f in summary["first_failures"])
+    assert main(["montecarlo", str(config), "--out", str(out), "--force", "--allow-failures"]) == 0
+    assert "24/24 rollouts failed" in capsys.readouterr().err
+
+
+def test_quiet_run_prints_no_progress(tmp_path, capsys):
+    import argparse
+
+    from jaxsoft.commands import montecarlo as command
+
+    config = tmp_path / "mc.toml"
+    config.write_text(RUN_FILE)
+    args = argparse.Namespace(
+        config=str(config), samples=8, out=str(tmp_path / "out"), resume=False, force=False, distributed=False,
+        coordinator=None, num_processes=None, process_id=None, allow_failures=False, quiet=True,
+    )  # fmt: skip
+    assert command.run(args) == 0
+    assert capsys.readouterr().err == ""

@@ -1,8 +1,13 @@
 """`jaxsoft montecarlo CONFIG.toml`: a Monte-Carlo run from a run file, with progress,
-a summary, statistics and plots."""
+a summary, statistics and plots.
+
+Exit status: 0 when every rollout succeeded (or with `--allow-failures`), 1 when some
+failed (the outputs are written all the same, over the successful rollouts; the first
+failures, their causes and a step hint go to stderr), 2 for bad input."""
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -15,7 +20,9 @@ def register(subparsers):
         "montecarlo",
         help="many rollouts under sampled parameters, states and inputs",
         description="Monte-Carlo rollouts from a run file (see examples/montecarlo_*.toml); writes "
-        "summary.json, statistics.npz and PNG plots to the output folder, with checkpoints for --resume.",
+        "summary.json (strict JSON: a statistic without a value, e.g. when every rollout failed, is null), "
+        "statistics.npz and PNG plots to the output folder, with a checkpoint (state_p*of*.npz) for --resume. "
+        "Exits 1 if any rollout failed, unless --allow-failures.",
     )
     parser.add_argument("config", help="run file (TOML)")
     parser.add_argument("--samples", type=int, help="number of rollouts (overrides [run] n_samples)")
@@ -24,6 +31,11 @@ def register(subparsers):
     )
     parser.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     parser.add_argument("--force", action="store_true", help="replace a previous run in --out")
+    parser.add_argument(
+        "--allow-failures",
+        action="store_true",
+        help="exit 0 even if some rollouts failed (diverged or collapsed)",
+    )
     parser.add_argument("--distributed", action="store_true", help="call jax.distributed.initialize() first "
                         "(cluster auto-detection, or --coordinator/--num-processes/--process-id)")  # fmt: skip
     parser.add_argument("--coordinator", help="host:port of process 0, with --distributed")
@@ -33,21 +45,59 @@ def register(subparsers):
 
 
 class ProgressBar:
-    """One self-overwriting line on stderr: chunks done, rollouts/s, ETA."""
+    """One self-overwriting line on stderr: chunks and rollouts done, rollouts/s, ETA and
+    elapsed time (updated at least every 2 s, also while a compiled call runs)."""
 
     def __init__(self, stream=None, width=30):
-        self.stream, self.width = stream or sys.stderr, width
+        self.stream, self.width, self.length = stream or sys.stderr, width, 0
 
     def __call__(self, info):
-        filled = int(self.width * info.chunks_done / max(info.n_chunks, 1))
-        eta = f"{info.eta_s:6.0f} s" if info.eta_s == info.eta_s else "     ?"
-        self.stream.write(
-            f"\r[{'#' * filled}{'.' * (self.width - filled)}] {info.chunks_done}/{info.n_chunks} chunks, "
-            f"{info.samples_done}/{info.n_samples} rollouts, {info.rollouts_per_s:9.1f} rollouts/s, ETA {eta}"
+        filled = int(self.width * info.samples_done / max(info.n_samples, 1))
+        rate = f"{info.rollouts_per_s:9.1f}" if math.isfinite(info.rollouts_per_s) else "        ?"
+        eta = f"{info.eta_s:6.0f} s" if math.isfinite(info.eta_s) else "     ?"
+        line = (
+            f"[{'#' * filled}{'.' * (self.width - filled)}] {info.chunks_done}/{info.n_chunks} chunks, "
+            f"{info.samples_done}/{info.n_samples} rollouts, {rate} rollouts/s, ETA {eta}, {info.elapsed_s:.0f} s"
         )
+        self.stream.write("\r" + line.ljust(self.length))
+        self.length = len(line)
         if info.chunks_done == info.n_chunks:
             self.stream.write("\n")
         self.stream.flush()
+
+
+def failure_report(result, hint):
+    """Lines for stderr about `result`'s failed rollouts (its first failures, up to 3), with
+    the step `hint` (see `hints.dt_hint`)."""
+    counts = ", ".join(f"{count} {cause}" for cause, count in result.failures.items() if count)
+    lines = [f"montecarlo: {result.n_failed}/{result.n_samples} rollouts failed ({counts}); first failures:"]
+    lines += [f"  {failure.message()}" for failure in result.first_failures[:3]]
+    if hint:
+        lines.append(f"  {hint.removeprefix('; ')}")
+    lines.append(
+        f"  statistics are over the {result.n_ok} successful rollouts; summary.json lists the first "
+        f"{len(result.first_failures)} failures (use --allow-failures to exit 0)"
+    )
+    return lines
+
+
+def _nominal_hint(model, base, kwargs, result):
+    import numpy as np
+
+    from jaxsoft.commands.hints import dt_hint
+
+    n = model.n_sections
+    q0 = kwargs.get("q0")
+    q0 = np.concatenate([np.asarray(base.rest_length), np.zeros(n)]) if q0 is None else np.asarray(q0)
+    nonfinite = result.failures.get("nonfinite", 0) > 0
+    return dt_hint(
+        model,
+        base,
+        q0.astype(np.asarray(base.kb).dtype),
+        kwargs["dt"],
+        nonfinite,
+        "at the nominal params and q0",
+    )
 
 
 def run(args) -> int:
@@ -83,6 +133,14 @@ def run(args) -> int:
             f"{out} already holds {', '.join(existing)} (use --resume to continue, --force to replace)"
         )
     describe = {"config": path.read_text(), "samples": args.samples}
+    talk = jax.process_index() == 0 and not getattr(args, "quiet", False)
+    state = out / f"state_p{jax.process_index()}of{jax.process_count()}.npz"
+    if talk:
+        print(
+            f"montecarlo: checkpoint {state} (the statistics of the finished chunks, rewritten after each): "
+            "if the run stops, the same command with --resume continues it",
+            file=sys.stderr,
+        )
     start = time.perf_counter()
     result = montecarlo(
         model,
@@ -90,20 +148,23 @@ def run(args) -> int:
         out=out,
         resume=args.resume,
         overwrite=args.force,
-        progress=ProgressBar() if jax.process_index() == 0 else None,
+        progress=ProgressBar() if talk else None,
         describe=describe,
         **kwargs,
     )
     if jax.process_index() != 0:
-        return 0
+        return 0 if args.allow_failures or not result.n_failed else 1
     summary = result.summary() | {"config": str(path), "wall_s": time.perf_counter() - start}
     write_json(out / "summary.json", summary, force=True)
     save_npz(out / "statistics.npz", result.arrays())
     figures = write_plots(result, out, plots.get("histograms"), force=True)
-    failed = sum(result.failures.values())
     print(
         f"{result.n_ok}/{result.n_samples} rollouts ok"
-        + (f", {failed} failed: {result.failures}" if failed else "")
+        + (f", {result.n_failed} failed" if result.n_failed else "")
     )
     print(f"wrote {out / 'summary.json'}, {out / 'statistics.npz'}, " + ", ".join(str(f) for f in figures))
-    return 0
+    print(f"kept {state}: this run's checkpoint (--resume reuses it, --force replaces the run)")
+    if not result.n_failed:
+        return 0
+    print("\n".join(failure_report(result, _nominal_hint(model, base, kwargs, result))), file=sys.stderr)
+    return 0 if args.allow_failures else 1
