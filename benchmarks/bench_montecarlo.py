@@ -11,6 +11,11 @@ Each sample count runs in its own subprocess, which reports
     python benchmarks/bench_montecarlo.py            # 10 s horizon, 1e3, 1e4, 1e5 samples
     python benchmarks/bench_montecarlo.py --quick    # 0.02 s horizon, same sample counts
     python benchmarks/bench_montecarlo.py --samples 1000000 --horizon 1   # e.g. on a GPU
+    python benchmarks/bench_montecarlo.py --horizon 1 --samples 12288 --baseline DIR --repeat 2
+
+`--baseline DIR` (a checkout of another jaxsoft, e.g. `git archive COMMIT | tar -x -C DIR`)
+runs every sample count in that tree and in this one, alternately, `--repeat` times each,
+and reports the ratio of their median rollout-steps/s (same machine, same run).
 
 Writes benchmarks/results/montecarlo.json.
 """
@@ -26,6 +31,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 TARGET = 1_000_000  # rollout-steps/s on the 2-core CPU (issue 4)
 
@@ -44,10 +51,15 @@ def child(n_samples, horizon, dt, one_device=False):
     params = js.Params.soft_arm()
     q0 = [0.35, 0.35, 0.40, 1.0, 1.0, 1.0]
     stamps = []
+
+    def chunk_done(info):  # chunk ends only: not the reports after each call or while one runs
+        if not stamps or info.chunks_done > stamps[-1][1].chunks_done:
+            stamps.append((time.perf_counter(), info))
+
     start = time.perf_counter()
     result = js.montecarlo(
         model, params, n_samples=n_samples, dt=dt, t1=horizon, save_every=10, dtype="float32", q0=q0,
-        param_dists={"kb": mc.LogNormal(0.2)}, progress=lambda info: stamps.append((time.perf_counter(), info)),
+        param_dists={"kb": mc.LogNormal(0.2)}, progress=chunk_done,
     )  # fmt: skip
     wall = time.perf_counter() - start
     n_steps = round(horizon / dt)
@@ -72,6 +84,7 @@ def child(n_samples, horizon, dt, one_device=False):
         "n_ok": result.n_ok,
         "settings": result.settings,
         "device": str(jax.devices()[0].device_kind),
+        "jaxsoft": js.__file__,
     }
 
 
@@ -83,6 +96,8 @@ def main():
     parser.add_argument("--dt", type=float, default=1e-3)
     parser.add_argument("--out", default=str(Path(__file__).parent / "results" / "montecarlo.json"))
     parser.add_argument("--one-device", action="store_true", help="one CPU device (default: one per core)")
+    parser.add_argument("--baseline", help="another jaxsoft tree to compare against, in the same run")
+    parser.add_argument("--repeat", type=int, default=1, help="runs per sample count and tree (median)")
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     horizon = args.horizon or (0.02 if args.quick else 10.0)
@@ -91,7 +106,10 @@ def main():
         return
     samples = args.samples or [1000, 10000, 100000]
     load_before = os.getloadavg()[0]  # other work on the machine slows every figure
-    rows = []
+    trees = {"this": str(Path(__file__).resolve().parents[1])}
+    if args.baseline:
+        trees["baseline"] = str(Path(args.baseline).resolve())
+    rows, comparison = [], []
     for n in samples:
         command = [
             sys.executable,
@@ -102,19 +120,34 @@ def main():
             str(horizon),
             "--dt",
             str(args.dt),
-        ] + (["--one-device"] if args.one_device else [])
-        done = subprocess.run(command, check=False, capture_output=True, text=True)
-        if done.returncode:
-            sys.exit(f"child for {n} samples failed:\n{done.stderr[-3000:]}")
-        rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
-        row = rows[-1]
-        print(
-            f"{n:>9} samples x {row['n_steps']} steps: {row['rollout_steps_per_s'] or float('nan'):12.0f} rollout-steps/s "
-            f"(with compile {row['rollout_steps_per_s_with_compile']:10.0f}), wall {row['wall_s']:7.1f} s, "
-            f"peak RSS {row['peak_rss_mib']:7.1f} MiB, batch {row['settings']['batch_size']}, "
-            f"chunk {row['settings']['chunk_size']}",
-            flush=True,
-        )
+        ]
+        command += ["--one-device"] if args.one_device else []
+        runs = {name: [] for name in trees}
+        for _ in range(args.repeat):
+            for name, tree in trees.items():  # alternately, so that load changes hit both
+                env = dict(os.environ, PYTHONPATH=tree)
+                done = subprocess.run(command, check=False, capture_output=True, text=True, env=env)
+                if done.returncode:
+                    sys.exit(f"child for {n} samples ({name}) failed:\n{done.stderr[-3000:]}")
+                row = json.loads(done.stdout.strip().splitlines()[-1]) | {"tree": name}
+                runs[name].append(row)
+                print(
+                    f"{name:>8} {n:>9} samples x {row['n_steps']} steps: {row['rollout_steps_per_s'] or float('nan'):12.0f} "
+                    f"rollout-steps/s (with compile {row['rollout_steps_per_s_with_compile']:10.0f}), wall "
+                    f"{row['wall_s']:7.1f} s, peak RSS {row['peak_rss_mib']:7.1f} MiB, batch "
+                    f"{row['settings']['batch_size']}, chunk {row['settings']['chunk_size']}",
+                    flush=True,
+                )
+        rows += runs["this"]
+        if args.baseline:
+            median = {
+                k: float(np.median([r["rollout_steps_per_s"] or np.nan for r in v])) for k, v in runs.items()
+            }
+            ratio = median["this"] / median["baseline"]
+            comparison.append(
+                {"n_samples": n, "median_rollout_steps_per_s": median, "ratio_this_to_baseline": ratio}
+            )
+            print(f"{n:>9} samples: this / baseline = {ratio:.3f} (medians of {args.repeat})", flush=True)
     import jax
 
     best = max((r["rollout_steps_per_s"] or 0) for r in rows)
@@ -138,6 +171,8 @@ def main():
         "ratio_to_target": best / TARGET,
         "peak_rss_growth": rss[-1] / rss[0],
     }
+    if args.baseline:
+        report |= {"baseline": trees["baseline"], "repeat": args.repeat, "comparison": comparison}
     print(
         f"best {best:.0f} rollout-steps/s = {best / TARGET:.3f} x target; peak RSS {rss[0]:.0f} -> {rss[-1]:.0f} MiB"
     )
