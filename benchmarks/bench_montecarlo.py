@@ -53,7 +53,7 @@ def child(n_samples, horizon, dt, one_device=False):
     stamps = []
 
     def chunk_done(info):  # chunk ends only: not the reports after each call or while one runs
-        if not stamps or info.chunks_done > stamps[-1][1].chunks_done:
+        if info.chunks_done > (stamps[-1][1].chunks_done if stamps else 0):
             stamps.append((time.perf_counter(), info))
 
     start = time.perf_counter()

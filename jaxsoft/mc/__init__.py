@@ -1,5 +1,6 @@
 """Monte-Carlo rollouts: sampled parameters, states and inputs; streamed, sharded statistics."""
 
+from jaxsoft.mc.result import Failure as Failure
 from jaxsoft.mc.run import MonteCarloResult as MonteCarloResult
 from jaxsoft.mc.run import Progress as Progress
 from jaxsoft.mc.run import load_trajectories as load_trajectories
