@@ -145,7 +145,12 @@ def main():
             }
             ratio = median["this"] / median["baseline"]
             comparison.append(
-                {"n_samples": n, "median_rollout_steps_per_s": median, "ratio_this_to_baseline": ratio}
+                {
+                    "n_samples": n,
+                    "median_rollout_steps_per_s": median,
+                    "ratio_this_to_baseline": ratio,
+                    "runs": runs,
+                }
             )
             print(f"{n:>9} samples: this / baseline = {ratio:.3f} (medians of {args.repeat})", flush=True)
     import jax
