@@ -15,7 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 import jax
 import numpy as np
 
-from jaxsoft.identify import gauss_newton, output_error
+from jaxsoft.identify import gauss_newton, output_error, predict
 
 
 class CompileAhead:
@@ -50,11 +50,12 @@ class CompileAhead:
         self.close()
 
 
-def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_s=0.05):
+def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_s=0.05, initial="fit"):
     """Start compiling, on `ahead`, what a Levenberg-Marquardt fit calls: the Gauss-Newton
     blocks of `spread` (the problem as `gauss_newton.evaluator` calls it; job `"blocks"`),
     the probe of `output_error.substeps` (`"probe"`) and the open loops of `logs`
-    (`"open_loop"` + log length). `log_params` `(P,)`, `states` `(S, 4N)` as placed for the
+    (`"open_loop"` + log length) and, for `initial="fit"`, the fit of their initial states
+    (`"fit_state"`). `log_params` `(P,)`, `states` `(S, 4N)` as placed for the
     later calls: only their shapes, dtypes and shardings matter."""
     # Shapes only (no device placement), like the host arrays of the later calls; the
     # segments and states keep their sharding.
@@ -69,3 +70,6 @@ def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_
     for log in logs:
         arguments = abstract(*output_error.open_loop_arguments(log, 1, window_s))
         ahead.submit(f"open_loop{log.t.shape[0]}", output_error.open_loop, spread.model, params, *arguments)
+        if initial == "fit":
+            arguments = abstract(*predict.fit_state_arguments(log, np.ones(log.q.shape[1]), 1))
+            ahead.submit("fit_state", predict.fit_state, spread.model, params, *arguments)

@@ -12,8 +12,9 @@ import numpy as np
 
 from jaxsoft.identify import equation_error, gauss_newton, output_error, solvers, uncertainty
 from jaxsoft.identify.compile_ahead import CompileAhead, submit_fit_programs
-from jaxsoft.identify.metrics import Trace, fit_traces, prediction_entry
+from jaxsoft.identify.metrics import fit_traces
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params
+from jaxsoft.identify.predict import INITIAL_STATES, predict_one
 from jaxsoft.identify.problem import (
     DEFAULT_FREE,
     PLACEHOLDER_UNITS,
@@ -147,6 +148,7 @@ def fit(
     optimizer="lbfgs",
     robust=None,
     robust_scale=1.0,
+    initial="fit",
     callback=None,
 ):
     """Fit model parameters to logs: equation error, then multiple-shooting output error.
@@ -165,7 +167,9 @@ def fit(
       segment's initial state (else take it from the smoothed data).
     - `holdout`: fraction at the end of each log left out of the fit and predicted open
       loop; `validate`: further logs predicted open loop; `open_loop`: also predict each
-      fitted log open loop from its first sample.
+      fitted log open loop from its first sample; `initial`: the initial state of each
+      prediction, `"fit"` (fitted to its first 0.2 s, parameters frozen), `"log"` (smoothed
+      first sample) or `"rest"` (see `jaxsoft.identify.predict.predict`).
     - `solver`: `"lm"` (Levenberg-Marquardt on the Gauss-Newton blocks, default) or
       `"optax"` (`optimizer` `"lbfgs"` (default) or `"adam"`, or an optax transformation,
       on `jaxsoft.identify.loss` with reverse-mode gradients, `max_iter` steps).
@@ -188,6 +192,8 @@ def fit(
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if jacobian not in ("fd", "jvp"):
         raise ValueError(f"jacobian must be 'fd' or 'jvp', got {jacobian!r}")
+    if initial not in INITIAL_STATES:
+        raise ValueError(f"initial must be one of {INITIAL_STATES}, got {initial!r}")
     logs = as_logs(logs)
     problem = make_problem(
         logs, model=model, free=free, fixed=fixed, bounds=bounds, priors=priors, noise_std=noise_std,
@@ -227,7 +233,7 @@ def fit(
         fit_metrics, traces = fit_traces(refined.normal.r, problem.segments, logs, noise)
         clock = time.perf_counter()
         entries, predicted = predict(
-            refined.problem.model, params, predictions, refined.problem.n_sub, window_s, ahead
+            refined.problem.model, params, predictions, refined.problem.n_sub, initial, window_s, ahead
         )
         timings["predict"] = time.perf_counter() - clock
     timings["total"] = time.perf_counter() - begin
@@ -364,14 +370,16 @@ def prediction_plan(logs, noise, holdout, open_loop, validate, noise_std, window
     return out
 
 
-def predict(model, params, predictions, n_sub, window_s, ahead):
-    """Open-loop predictions of `(kind, log, noise std)`: their metrics and `Trace`s."""
+def predict(model, params, predictions, n_sub, initial, window_s, ahead):
+    """Open-loop predictions of `(kind, log, noise std)` from `initial` states (see
+    `jaxsoft.identify.predict`): their metrics and `Trace`s."""
     entries, traces = [], []
+    ahead.wait("fit_state")
     for kind, log, sigma in predictions:
         ahead.wait(f"open_loop{log.t.shape[0]}")
-        simulated, status = output_error.simulate_log(model, params, log, n_sub, window_s)
-        traces.append(Trace(kind, log.source, log.t, log.q, simulated, sigma))
-        entries.append(prediction_entry(kind, log, simulated, sigma, status))
+        prediction = predict_one(model, params, log, sigma, n_sub, initial, kind, window_s)
+        traces.append(prediction.trace)
+        entries.append(prediction.entry)
     return entries, traces
 
 

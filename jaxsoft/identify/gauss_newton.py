@@ -139,7 +139,9 @@ def refit_states(problem, log_params, states, iterations=3):
 
     def one(y, tau, q, w):
         return damped_gauss_newton(
-            lambda y_: segment_residuals(problem, log_params, y_, tau, q, w, problem.n_sub), y, iterations
+            lambda y_: segment_residuals(problem, log_params, y_, tau, q, w, problem.n_sub, batched=False),
+            y,
+            iterations,
         )
 
     return jax.vmap(one)(states, seg.tau, seg.q, seg.weight)

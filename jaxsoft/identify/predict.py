@@ -49,35 +49,49 @@ def predict(params, logs, *, model=None, initial="fit", noise_std=None, window_s
     model = model_for(logs, model)
     model.check_params(params)
     n_sub, _ = output_error.substeps(model, params, logs, omega_dt)
-    out = []
-    for log, sigma in zip(logs, noise_levels(logs, noise_std, window_s)):
-        y0 = initial_state(model, params, log, initial, sigma, n_sub, window_s, fit_window_s)
-        simulated, status = output_error.open_loop(
-            model, params, jnp.asarray(y0), jnp.asarray(log.tau), jnp.asarray(log.dt), np.int32(n_sub)
-        )
-        simulated = np.asarray(simulated)
-        entry = prediction_entry(kind, log, simulated, sigma, status)
-        out.append(Prediction(entry, Trace(kind, log.source, log.t, log.q, simulated, sigma), y0))
-    return out
+    return [
+        predict_one(model, params, log, sigma, n_sub, initial, kind, window_s, fit_window_s)
+        for log, sigma in zip(logs, noise_levels(logs, noise_std, window_s))
+    ]
+
+
+def predict_one(model, params, log, noise_std, n_sub, initial="fit", kind="prediction", window_s=0.05,
+                fit_window_s=0.2):  # fmt: skip
+    """The `Prediction` of one log with `n_sub` RK4 sub-steps per sample (see `predict`)."""
+    y0 = initial_state(model, params, log, initial, noise_std, n_sub, window_s, fit_window_s)
+    simulated, status = output_error.open_loop(
+        model, params, jnp.asarray(y0), jnp.asarray(log.tau), jnp.asarray(log.dt), np.int32(n_sub)
+    )
+    simulated = np.asarray(simulated)
+    entry = prediction_entry(kind, log, simulated, noise_std, status) | {"initial": initial}
+    return Prediction(entry, Trace(kind, log.source, log.t, log.q, simulated, noise_std), y0)
 
 
 def initial_state(model, params, log, initial, noise_std, n_sub, window_s=0.05, fit_window_s=0.2):
     """The initial state `(4N,)` of a prediction of `log` (see `predict`)."""
-    q, qd, _ = smoothed_states(log.q, log.dt, window_s)
     if initial == "rest":
         return np.concatenate([log.q[0], np.zeros_like(log.q[0])])
-    y0 = np.concatenate([q[0], qd[0]])
     if initial == "log":
-        return y0
-    length = max(4, min(round(fit_window_s / log.dt) + 1, log.t.shape[0]))
+        q, qd, _ = smoothed_states(log.q, log.dt, window_s)
+        return np.concatenate([q[0], qd[0]])
     return np.asarray(
-        _fit_state(model, params, jnp.asarray(y0), jnp.asarray(log.tau[:length]), jnp.asarray(log.q[:length]),
-                   jnp.asarray(1.0 / noise_std), jnp.asarray(log.dt), np.int32(n_sub))
+        fit_state(model, params, *fit_state_arguments(log, noise_std, n_sub, window_s, fit_window_s))
+    )
+
+
+def fit_state_arguments(log, noise_std, n_sub, window_s=0.05, fit_window_s=0.2):
+    """`(y0, tau, q, weight, dt, n_sub)` of `fit_state` for the first `fit_window_s` of `log`,
+    from its smoothed first sample."""
+    q, qd, _ = smoothed_states(log.q, log.dt, window_s)
+    length = max(4, min(round(fit_window_s / log.dt) + 1, log.t.shape[0]))
+    return (
+        jnp.asarray(np.concatenate([q[0], qd[0]])), jnp.asarray(log.tau[:length]), jnp.asarray(log.q[:length]),
+        jnp.asarray(1.0 / np.asarray(noise_std, float)), jnp.asarray(log.dt), np.int32(n_sub),
     )  # fmt: skip
 
 
 @functools.partial(jax.jit, static_argnums=0)
-def _fit_state(model, params, y0, tau, q, weight, dt, n_sub, iterations=10):
+def fit_state(model, params, y0, tau, q, weight, dt, n_sub, iterations=10):
     """One segment's initial state fitted by Gauss-Newton, parameters frozen."""
 
     def residual(y):

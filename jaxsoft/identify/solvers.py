@@ -152,9 +152,9 @@ def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9
     bounds after each step.
 
     With `problem.free_states`, the segment states are eliminated (variable projection):
-    every evaluation first refits each segment's state by `state_iterations` Gauss-Newton
-    steps (`gauss_newton.refit_states`, warm-started, parameters held), and the gradient
-    is the partial one at those states (the envelope theorem). First-order steps in the
+    each step first refits every segment's state by `state_iterations` Gauss-Newton steps
+    (`gauss_newton.refit_states`, warm-started, parameters held), and the gradient is the
+    partial one at those states (the envelope theorem); the line search holds them. First-order steps in the
     joint (parameters, states) space stall on this badly scaled problem; the states'
     4N x 4N systems are cheap and independent, so this keeps the path free of dense
     Jacobians in the parameters. Stops after `max_iter` steps, or when the cost decreases
@@ -176,14 +176,17 @@ def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9
         return jax.lax.stop_gradient(refit_states(problem, log_params, states, state_iterations))
 
     def value(log_params, states):
-        return loss(Variables(log_params, states_at(log_params, states)), problem)
+        return loss(Variables(log_params, states), problem)
+
+    def reduced(log_params, states):  # the loss at refitted states, which it also returns
+        states = states_at(log_params, states)
+        return value(log_params, states), states
 
     @jax.jit
     def step(log_params, states, state):
-        states = states_at(log_params, states)
-        cost, grad = jax.value_and_grad(value)(log_params, states)
-        if line_search:
-            value_fn = lambda x: value(x, states)
+        (cost, states), grad = jax.value_and_grad(reduced, has_aux=True)(log_params, states)
+        if line_search:  # along the step, the states stay at those refitted here
+            value_fn = lambda x: value(x, states)  # noqa: E731
             updates, state = opt.update(grad, state, log_params, value=cost, grad=grad, value_fn=value_fn)
         else:
             updates, state = opt.update(grad, state, log_params)
@@ -216,8 +219,8 @@ def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9
         if stalled >= 5:
             converged, message = True, "converged (cost decrease below tolerance)"
             break
-    states = jax.jit(states_at)(theta.log_params, theta.states)
-    final = float(jax.jit(value)(theta.log_params, states))
+    final, states = jax.jit(reduced)(theta.log_params, theta.states)
+    final = float(final)
     if final < best[0]:
         best = (final, Variables(theta.log_params, states))
         history.append(final)
