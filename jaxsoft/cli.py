@@ -5,8 +5,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
+from importlib import metadata
 from pathlib import Path
+
+from jaxsoft.commands._progress import Progress
 
 # Subcommand name -> module in jaxsoft.commands defining `register(subparsers)`.
 COMMANDS = ("simulate", "identify", "montecarlo")
@@ -17,6 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="jaxsoft",
         description="Simulate, identify and Monte-Carlo planar extensible continuum robot arms.",
     )
+    parser.add_argument("--version", action="version", version=f"jaxsoft {version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         try:
@@ -27,6 +33,26 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         module.register(sub)
     return parser
+
+
+def version() -> str:
+    """The installed jaxsoft version (from the package metadata)."""
+    try:
+        return metadata.version("jaxsoft")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+class Terminated(BaseException):
+    """Raised in the main thread on SIGTERM, as KeyboardInterrupt is on SIGINT."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated
+
+
+# Exit codes of a run stopped by a signal: 128 + the signal number, as shells report.
+INTERRUPT_CODES = {KeyboardInterrupt: 128 + signal.SIGINT, Terminated: 128 + signal.SIGTERM}
 
 
 def use_compilation_cache():
@@ -50,11 +76,25 @@ def main(argv=None) -> int:
         parser.print_help()
         return 0
     use_compilation_cache()
+    args.progress = Progress(quiet=getattr(args, "quiet", False))
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main_thread else None
     try:
         return int(args.run(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
+    except (ValueError, FileNotFoundError, FileExistsError, PermissionError) as error:
         print(f"jaxsoft {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except (KeyboardInterrupt, Terminated) as stop:
+        name = "SIGINT" if isinstance(stop, KeyboardInterrupt) else "SIGTERM"
+        print(
+            f"\njaxsoft {args.command}: stopped by {name}; {args.interrupted(args)}",
+            file=sys.stderr,
+            flush=True,
+        )
+        return INTERRUPT_CODES[type(stop)]
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -3,105 +3,129 @@
 `[model]`: `kind = "pcc" | "paper2007"`, `n_sections = 3`.
 `[params]`: `preset = "soft_arm" | "paper2007"` (with `total_mass`, kg), and/or the
 `Params` fields (mass, kb, ke, rest_length, damping, gravity; SI units), which override
-the preset and any values read from a `params_file`. Errors are `ValueError`s naming the
-table and key.
+the preset and any values read from a `params_file`. The schemas (`MODEL`, `PARAMS`,
+`jaxsoft.schema`) check every key; errors are `ConfigError`s (`ValueError`s) naming the
+file, table and key.
 """
 
 from __future__ import annotations
 
-import tomllib
-from pathlib import Path
-
-import numpy as np
+import dataclasses
 
 from jaxsoft.models import PCC, Paper2007
 from jaxsoft.params import _FIELDS, Params
+from jaxsoft.schema import Choice, ConfigError, Number, Spec, Table, Vector, check, read_toml
+
+__all__ = ["read_toml"]  # kept here too: `jaxsoft.config.read_toml` is public
 
 MODELS = {"pcc": PCC, "paper2007": Paper2007}
 
+MODEL = Table(
+    "the arm",
+    keys={
+        "kind": Choice("model: PCC (physical) or the paper's", choices=tuple(MODELS), default="pcc"),
+        "n_sections": Number("number of constant-curvature sections N", low=1, integer=True, default=3),
+    },
+)
 
-def read_toml(path):
-    """The parsed TOML file at `path`, as a dict."""
-    path = Path(path)
-    try:
-        return tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as error:
-        raise ValueError(f"{path}: not valid TOML: {error}") from None
-
-
-def check_keys(table, allowed, where, required=()):
-    """Reject a non-table, unknown keys and missing required keys."""
-    if not isinstance(table, dict):
-        raise ValueError(f"{where}: expected a table, got {table!r}")
-    unknown = sorted(set(table) - set(allowed) - set(required))
-    if unknown:
-        raise ValueError(f"{where}: unknown keys {unknown} (allowed: {sorted(set(allowed) | set(required))})")
-    missing = sorted(set(required) - set(table))
-    if missing:
-        raise ValueError(f"{where}: missing keys {missing}")
-
-
-def vector(value, size, where):
-    """`value` (a number or a list) as a finite float array of shape `(size,)`."""
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"{where}: expected numbers, got {value!r}") from None
-    if array.ndim == 0:
-        array = np.full(size, float(array))
-    if array.shape != (size,):
-        raise ValueError(f"{where}: expected {size} values, got {array.shape[0] if array.ndim else 0}")
-    if not np.all(np.isfinite(array)):
-        raise ValueError(f"{where}: values must be finite, got {value!r}")
-    return array
+POSITIVE = Number(low=0, open_low=True)
+NON_NEGATIVE = Number(low=0)
+# Size and unit of each Params field (kb: N m^2 for PCC, N for Paper2007).
+FIELDS = {
+    "mass": ("N", "kg", POSITIVE),
+    "kb": ("N", "N m^2 (PCC) or N (paper2007)", POSITIVE),
+    "ke": ("N", "N/m", POSITIVE),
+    "rest_length": ("N", "m", POSITIVE),
+    "damping": ("2N", "N s/m for lengths, N m^2 s for curvatures", NON_NEGATIVE),
+    "gravity": (None, "m/s^2", Number()),
+}
 
 
-def positive(table, key, where, default=None):
-    """`table[key]` (or `default`) as a positive float."""
-    value = table.get(key, default)
-    if value is None:
-        raise ValueError(f"{where}: missing {key}")
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{where}: {key} must be a positive number, got {value!r}")
-    return float(value)
+def field_spec(name, doc, **kwargs):
+    """The spec of a `Params` field's value: a number for gravity, else (N,) or (2N,)."""
+    size, unit, entries = FIELDS[name]
+    if size is None:
+        return Number(doc, unit, **kwargs)
+    return Vector(doc, unit, size=size, range=entries, **kwargs)
+
+
+def joint_names(n_sections):
+    """`["d1".."dN", "kappa1".."kappaN"]`: joint i + 1 is `joint_names(N)[i]`."""
+    return [f"d{i}" for i in range(1, n_sections + 1)] + [f"kappa{i}" for i in range(1, n_sections + 1)]
+
+
+@dataclasses.dataclass(frozen=True)
+class Joint(Spec):
+    """A joint: its number 1..2N or its name (`"d1"`, `"kappa3"`); checked as a zero-based index."""
+
+    def kind(self):
+        return 'joint number 1..2N or name "d1".."dN", "kappa1".."kappaN"'
+
+    def check(self, value, where, ctx):
+        names = joint_names(ctx["N"])
+        if isinstance(value, str) and value in names:
+            return names.index(value)
+        if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= len(names):
+            return value - 1
+        raise ConfigError(f"{where} must be 1..{len(names)} or one of {names}, got {value!r}")
+
+
+def q0_lengths_positive(values, where, ctx):
+    """Table check: the section lengths in `q0` (its first N entries) are positive."""
+    n = ctx["N"]
+    if "q0" in values and (values["q0"][:n] <= 0).any():
+        raise ConfigError(f"{where} q0: section lengths must be positive, got {values['q0'][:n].tolist()}")
+
+
+def _total_mass_needs_paper_preset(values, where, ctx):
+    if "total_mass" in values and values.get("preset") != "paper2007":
+        raise ConfigError(f"{where}: total_mass needs preset = 'paper2007' (otherwise give mass per section)")
+
+
+PARAMS = Table(
+    "the nominal parameters: a preset and/or fields (override a preset and a params_file)",
+    keys={
+        "preset": Choice(
+            "preset values (Params.soft_arm, Params.paper2007)", choices=("soft_arm", "paper2007")
+        ),
+        "total_mass": Number("with preset = 'paper2007': the arm's mass", "kg", low=0, open_low=True),
+    }
+    | {name: field_spec(name, f"Params.{name}") for name in _FIELDS},
+    checks=(_total_mass_needs_paper_preset,),
+)
+
+
+def n_sections_of(config, path):
+    """The `n_sections` of a raw config's `[model]` table (checked), for the shapes of the rest."""
+    model = check({"model": config.get("model", {})}, Table(keys={"model": MODEL}), path)["model"]
+    return model["n_sections"]
 
 
 def model_from_table(table):
-    """The model a `[model]` table describes (default: 3-section PCC)."""
-    check_keys(table, {"kind", "n_sections"}, "[model]")
-    kind = table.get("kind", "pcc")
-    if kind not in MODELS:
-        raise ValueError(f"[model]: kind must be one of {sorted(MODELS)}, got {kind!r}")
-    n_sections = table.get("n_sections", 3)
-    if isinstance(n_sections, bool) or not isinstance(n_sections, int) or n_sections < 1:
-        raise ValueError(f"[model]: n_sections must be a positive integer, got {n_sections!r}")
-    return MODELS[kind](n_sections)
+    """The model a `[model]` table (raw or checked) describes (default: 3-section PCC)."""
+    values = MODEL.check(table, "[model]", {})
+    return MODELS[values["kind"]](values["n_sections"])
 
 
 def params_from_table(table, n_sections, file_values=None):
-    """The `Params` a `[params]` table describes, over optional `file_values` (a dict)."""
-    table = dict(table)
-    preset = table.pop("preset", None)
-    if "total_mass" in table and preset != "paper2007":
-        raise ValueError("[params]: total_mass needs preset = 'paper2007' (otherwise give mass per section)")
-    total_mass = positive(table, "total_mass", "[params]", default=1.0)
-    table.pop("total_mass", None)
-    check_keys(table, _FIELDS, "[params]")
+    """The `Params` a `[params]` table (raw or checked) describes, over optional
+    `file_values` (a dict of fields)."""
+    values = PARAMS.check(table, "[params]", {"N": n_sections})
+    preset = values.pop("preset", None)
+    total_mass = values.pop("total_mass", 1.0)
     if preset == "soft_arm":
         base = Params.soft_arm(n_sections)
     elif preset == "paper2007":
         base = Params.paper2007(n_sections, total_mass=total_mass)
-    elif preset is None:
-        base = None
     else:
-        raise ValueError(f"[params]: preset must be 'soft_arm' or 'paper2007', got {preset!r}")
-    values = {} if base is None else {name: getattr(base, name) for name in _FIELDS}
-    values.update(file_values or {})
-    values.update(table)
-    missing = sorted({"mass", "kb", "ke", "rest_length"} - set(values))
+        base = None
+    fields = {} if base is None else {name: getattr(base, name) for name in _FIELDS}
+    fields |= file_values or {}
+    fields |= values
+    missing = sorted({"mass", "kb", "ke", "rest_length"} - set(fields))
     if missing:
-        raise ValueError(f"[params]: give a preset, a params_file or every field (missing {missing})")
-    for name, value in values.items():
-        if name != "gravity":
-            values[name] = vector(value, 2 * n_sections if name == "damping" else n_sections, f"[params] {name}")
-    return Params(**values)
+        raise ConfigError(f"[params]: give a preset, a params_file or every field (missing {missing})")
+    try:
+        return Params(**fields)
+    except ValueError as error:
+        raise ConfigError(f"[params]: {error}") from None

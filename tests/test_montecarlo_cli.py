@@ -79,7 +79,7 @@ def test_montecarlo_command_writes_summary_statistics_and_plots(tmp_path, capsys
     [
         (("[run]", "[runs]"), "unknown keys"),
         (('kind = "pcc"', 'kind = "cosserat"'), "kind must be one of"),
-        (('dist = "lognormal"', 'dist = "beta"'), "'dist' must be one of"),
+        (('dist = "lognormal"', 'dist = "beta"'), r"\[distributions\] kb\.dist must be one of"),
         (('histograms = ["kappa1", "tip_z"]', 'histograms = ["kappa9"]'), "unknown channels"),
         (("n_samples = 24", "n_samples = 24\nsamples = 3"), r"\[run\]: unknown keys \['samples'\]"),
     ],

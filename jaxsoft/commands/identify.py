@@ -1,24 +1,103 @@
 """`jaxsoft identify LOG... [--config JOB.toml]`: fit parameters to logs, with intervals,
-metrics and plots."""
+metrics and plots. The job file's layout is `SCHEMA` (`jaxsoft identify --help-config`)."""
 
 from __future__ import annotations
 
 import sys
-import time
-import tomllib
 from pathlib import Path
 
-FIT_KEYS = (
-    "segment_s",
-    "free_states",
-    "holdout",
-    "open_loop",
-    "window_s",
-    "omega_dt",
-    "max_iter",
-    "ftol",
-    "jacobian",
+import numpy as np
+
+from jaxsoft.commands._common import common_arguments
+from jaxsoft.config import NON_NEGATIVE, POSITIVE, field_spec
+from jaxsoft.identify.parameterization import FITTABLE
+from jaxsoft.outputs import check_output_folder
+from jaxsoft.schema import (
+    Choice,
+    ConfigError,
+    Flag,
+    Names,
+    Number,
+    Pair,
+    Table,
+    Text,
+    Vector,
+    check,
+    read_toml,
 )
+
+DEFAULT_FREE = ["kb", "ke", "rest_length", "damping"]
+# What `write_outputs` may write (the PNGs depend on the logs): checked before the fit.
+OUTPUTS = ("params.json", "metrics.json", "loss.png")
+OUTPUT_PATTERNS = tuple(
+    f"{kind}_*.png" for kind in ("fit", "residuals", "open_loop", "holdout", "validation")
+)
+
+
+def _fields_table(doc):
+    return Table(doc, keys={name: field_spec(name, f"Params.{name}") for name in (*FITTABLE, "gravity")})
+
+
+def _pairs_table(doc, first, second, names, checks):
+    keys = {}
+    for name in FITTABLE:
+        size, unit = ("2N" if name == "damping" else "N"), field_spec(name, "").unit
+        keys[name] = Pair(f"{names[0]}, {names[1]} (numbers or per-entry lists)", unit, names=names,
+                          first=Vector(size=size, range=first), second=Vector(size=size, range=second))  # fmt: skip
+    return Table(doc, keys=keys, checks=checks)
+
+
+def _low_below_high(values, where, ctx):
+    for name, (low, high) in values.items():
+        if np.any(low >= high):
+            raise ConfigError(
+                f"{where} {name}: low must be below high, got low = {low.tolist()}, high = {high.tolist()}"
+            )
+
+
+def _only_free(values, where, ctx):
+    free = values["free"]
+    for table in ("bounds", "priors"):
+        extra = sorted(set(values[table]) - set(free))
+        if extra:
+            raise ConfigError(f"[{table}]: {extra} not free (free = {free}); free them or drop the entries")
+
+
+SCHEMA = Table(
+    "an identification job (`jaxsoft identify --config JOB.toml`); see identify/README.md",
+    keys={
+        "description": Text("what the job is"),
+        "logs": Names("logs to fit (CSV or NPZ + sidecar), relative to the job file; LOG arguments are added",
+                      what="file paths", allow_empty=True, default=[]),
+        "validate": Names("logs predicted open loop, not fitted", what="file paths", allow_empty=True, default=[]),
+        "model": Choice("model fitted (--model)", choices=("PCC", "Paper2007"), default="PCC"),
+        "free": Names("fitted Params fields, all entries of each (--free)", choices=FITTABLE,
+                      what="Params fields", default=DEFAULT_FREE),
+        "fixed": _fields_table("known values (default: sidecar section_mass_kg, gravity_m_s2), SI units"),
+        "init": _fields_table("start here instead of the equation-error estimate, SI units"),
+        "bounds": _pairs_table("name = [low, high] on free fields, SI units", NON_NEGATIVE, POSITIVE,
+                               ("low", "high"), (_low_below_high,)),
+        "priors": _pairs_table("name = [mean, std]: a Gaussian prior on a free field's physical value",
+                               Number(), POSITIVE, ("mean", "std"), ()),
+        "fit": Table(
+            "keyword arguments of jaxsoft.identify.fit (absent: fit's defaults)",
+            keys={
+                "segment_s": Number("multiple-shooting segment length (longer than a log sample)", "s",
+                                    low=0, open_low=True),
+                "free_states": Flag("fit each segment's initial state"),
+                "holdout": Number("fraction at the end of each log predicted, not fitted (--holdout)",
+                                  low=0, high=1, open_high=True),
+                "open_loop": Flag("also predict each fitted log open loop"),
+                "window_s": Number("Savitzky-Golay smoothing window", "s", low=0, open_low=True),
+                "omega_dt": Number("RK4 sub-step: omega_max h <= omega_dt", low=0, open_low=True),
+                "max_iter": Number("Levenberg-Marquardt iterations at most", low=1, integer=True),
+                "ftol": Number("stop when the relative cost decrease is below this", low=0, open_low=True),
+                "jacobian": Choice("Jacobian of the rollout (--jacobian)", choices=("fd", "jvp")),
+            },
+        ),
+    },
+    checks=(_only_free,),
+)  # fmt: skip
 
 
 def register(subparsers):
@@ -30,7 +109,7 @@ def register(subparsers):
         "intervals. Writes params.json (readable by `jaxsoft simulate`), metrics.json and PNG plots.",
     )
     parser.add_argument("logs", nargs="*", metavar="LOG", help="log files (added to the job file's logs)")
-    parser.add_argument("--config", help="job file (TOML, see identify/README.md)")
+    parser.add_argument("--config", help="job file (TOML, see identify/README.md and --help-config)")
     parser.add_argument("--free", help="comma-separated fitted fields, e.g. kb,ke,rest_length,damping")
     parser.add_argument("--model", choices=("PCC", "Paper2007"), help="model (default PCC)")
     parser.add_argument("--holdout", type=float, help="fraction at the end of each log predicted, not fitted")
@@ -38,31 +117,55 @@ def register(subparsers):
     parser.add_argument("--out", help="output folder (default: <first log stem>_identify)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
-    parser.set_defaults(run=run)
+    common_arguments(parser, SCHEMA)
+    parser.set_defaults(run=run, interrupted=interrupted)
 
 
-def load_job(path):
-    """Read a job file: `{logs, model, free, fixed, init, bounds, priors, validate, fit kwargs}`,
-    with log paths resolved relative to the job file."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such job file")
-    try:
-        job = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as error:
-        raise ValueError(f"{path}: not valid TOML: {error}") from None
-    known = {"logs", "model", "free", "fixed", "init", "bounds", "priors", "validate", "fit", "description"}
-    unknown = set(job) - known
-    if unknown:
-        raise ValueError(f"{path}: unknown keys {sorted(unknown)} (expected {sorted(known)})")
-    unknown = set(job.get("fit", {})) - set(FIT_KEYS)
-    if unknown:
-        raise ValueError(f"{path}: unknown [fit] keys {sorted(unknown)} (expected {list(FIT_KEYS)})")
+def interrupted(args):
+    """What an interrupt leaves: nothing (a fit writes its outputs at the end and does not resume)."""
+    return (
+        "nothing written (outputs are written only at the end; a fit does not resume): rerun the same command"
+    )
+
+
+def load_job(path, args=None):
+    """Read and check a job file (`SCHEMA`; None: an empty job) merged with the command-line
+    options in `args`: `{logs, validate, model, free, fixed, init, bounds, priors, fit}`, with
+    log paths resolved relative to the job file. Shapes are checked by `check_job_shapes`."""
+    raw = {} if path is None else read_toml(path)
+    where = path or "command line"
+    options = {}
+    if args is not None:
+        cli = SCHEMA.keys
+        if args.free:
+            options["free"] = cli["free"].check(args.free.split(","), "--free", {})
+        if args.model:
+            options["model"] = args.model
+        fit_options = {
+            key: getattr(args, key) for key in ("holdout", "jacobian") if getattr(args, key) is not None
+        }
+        for key, value in fit_options.items():
+            cli["fit"].keys[key].check(value, f"--{key}", {})
+        if fit_options and isinstance(raw.get("fit", {}), dict):
+            options["fit"] = raw.get("fit", {}) | fit_options
+    job = check(raw | options, SCHEMA, where)
+    job["raw"] = raw | options
+    base = Path(path).parent if path else Path(".")
     for key in ("logs", "validate"):
-        job[key] = [
-            str((path.parent / p).resolve()) if not Path(p).is_absolute() else p for p in job.get(key, [])
-        ]
+        job[key] = [str(p) if Path(p).is_absolute() else str((base / p).resolve()) for p in job[key]]
     return job
+
+
+def check_job_shapes(job, logs, where):
+    """Check the job's per-section values against the logs' N, and `segment_s` against
+    the sampling; returns the job with values broadcast to their shapes."""
+    checked = check(job["raw"], SCHEMA, where, {"N": logs[0].n_sections})
+    segment_s, dt = checked["fit"].get("segment_s"), max(log.dt for log in logs)
+    if segment_s is not None and segment_s <= dt:
+        raise ConfigError(
+            f"{where}: [fit] segment_s = {segment_s} s must be longer than a log sample ({dt:.4g} s)"
+        )
+    return job | {k: checked[k] for k in ("fixed", "init", "bounds", "priors")}
 
 
 def run(args) -> int:
@@ -76,51 +179,43 @@ def run(args) -> int:
     from jaxsoft.identify.report import write_outputs
     from jaxsoft.io import load_logs
     from jaxsoft.models import PCC, Paper2007
+    from jaxsoft.plausibility import check_log
 
-    job = load_job(args.config) if args.config else {"logs": [], "validate": []}
+    progress = args.progress
+    job = load_job(args.config, args)
     paths = list(args.logs) + job["logs"]
     if not paths:
         raise ValueError("no log given (pass LOG files or a --config job file with logs = [...])")
+    progress(f"loading {len(paths) + len(job['validate'])} log(s)")
     logs = load_logs(paths)
-    name = args.model or job.get("model", "PCC")
-    models = {"PCC": PCC, "Paper2007": Paper2007}
-    if name not in models:
-        raise ValueError(f"unknown model {name!r}: expected one of {sorted(models)}")
-    model = models[name](logs[0].n_sections)
-    kwargs = dict(job.get("fit", {}))
-    for key in ("holdout", "jacobian"):
-        if getattr(args, key) is not None:
-            kwargs[key] = getattr(args, key)
-    free = args.free.split(",") if args.free else job.get("free", ["kb", "ke", "rest_length", "damping"])
+    validate = load_logs(job["validate"]) if job["validate"] else []
+    job = check_job_shapes(job, logs, args.config or "command line")
+    rest_length = job["init"].get("rest_length", job["fixed"].get("rest_length"))
+    for log in logs + validate:
+        for warning in check_log(log, rest_length=rest_length):
+            print(f"warning: {warning}", file=sys.stderr)
     out = Path(args.out) if args.out else Path(f"{Path(paths[0]).stem}_identify")
-    if (out / "params.json").exists() and not args.force:
-        raise FileExistsError(f"{out}/params.json exists (use --force to overwrite)")
-    start = time.perf_counter()
-    print(
-        f"jaxsoft identify: {len(logs)} log(s), {sum(l.t.size for l in logs)} samples, model {name}, "
-        f"free {', '.join(free)}",
-        file=sys.stderr,
+    check_output_folder(out, OUTPUTS, () if args.no_plots else OUTPUT_PATTERNS, force=args.force)
+    model = {"PCC": PCC, "Paper2007": Paper2007}[job["model"]](logs[0].n_sections)
+    progress(
+        f"{len(logs)} log(s), {sum(log.t.size for log in logs)} samples, model {job['model']}, "
+        f"free {', '.join(job['free'])}"
     )
 
-    def progress(iteration, cost, lam, step):
-        print(
-            f"  iteration {iteration:3d}  loss {cost:14.6g}  lambda {lam:8.1e}  step {step:9.2e}  "
-            f"({time.perf_counter() - start:6.1f} s)",
-            file=sys.stderr,
-            flush=True,
-        )
+    def report(iteration, cost, lam, step):
+        progress(f"iteration {iteration:3d}  loss {cost:14.6g}  lambda {lam:8.1e}  step {step:9.2e}")
 
     result = fit(
         logs,
         model=model,
-        free=free,
-        fixed=job.get("fixed"),
-        init=job.get("init"),
-        bounds=job.get("bounds"),
-        priors=job.get("priors"),
-        validate=job["validate"] or None,
-        callback=progress,
-        **kwargs,
+        free=job["free"],
+        fixed=job["fixed"] or None,
+        init=job["init"] or None,
+        bounds=job["bounds"] or None,
+        priors=job["priors"] or None,
+        validate=validate or None,
+        callback=report,
+        **job["fit"],
     )
     print(result.summary())
     for entry in result.metrics["predictions"]:
@@ -129,9 +224,5 @@ def run(args) -> int:
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     written = write_outputs(result, out, force=args.force, plot=not args.no_plots)
-    print(
-        f"{result.message}; {result.iterations} iterations, {time.perf_counter() - start:.1f} s; "
-        f"wrote {len(written)} files to {out}",
-        file=sys.stderr,
-    )
+    progress(f"{result.message}; {result.iterations} iterations; wrote {len(written)} files to {out}")
     return 0

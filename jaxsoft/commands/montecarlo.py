@@ -7,6 +7,10 @@ import sys
 import time
 from pathlib import Path
 
+from jaxsoft.commands._common import common_arguments
+from jaxsoft.mc.config import SCHEMA
+from jaxsoft.outputs import check_output_folder
+
 OUTPUTS = ("summary.json", "statistics.npz", "envelopes.png", "tip_path.png", "final_histograms.png")
 
 
@@ -29,7 +33,25 @@ def register(subparsers):
     parser.add_argument("--coordinator", help="host:port of process 0, with --distributed")
     parser.add_argument("--num-processes", type=int)
     parser.add_argument("--process-id", type=int)
-    parser.set_defaults(run=run)
+    common_arguments(parser, SCHEMA)
+    parser.set_defaults(run=run, interrupted=interrupted)
+
+
+def output_folder(args):
+    """`--out`, or `<config stem>_montecarlo` next to the run file."""
+    path = Path(args.config)
+    return Path(args.out) if args.out else path.parent / f"{path.stem}_montecarlo"
+
+
+def interrupted(args):
+    """What an interrupt leaves: the finished chunks' checkpoint in the output folder."""
+    out = output_folder(args)
+    if not any(out.glob("state_p*of*.npz")):
+        return f"no chunk finished, nothing kept in {out}: rerun the same command (with --force)"
+    return (
+        f"the finished chunks are kept in {out} (state_p*.npz checkpoints); continue with "
+        f"`jaxsoft montecarlo {args.config} --out {out} --resume`"
+    )
 
 
 class ProgressBar:
@@ -75,14 +97,18 @@ def run(args) -> int:
         raise ValueError("--resume and --force exclude each other")
     model, base, kwargs, plots = config.load(path)
     if args.samples is not None:
-        kwargs["n_samples"] = args.samples
-    out = Path(args.out) if args.out else path.parent / f"{path.stem}_montecarlo"
-    existing = [name for name in OUTPUTS if (out / name).exists()]
-    if existing and not (args.force or args.resume):
-        raise FileExistsError(
-            f"{out} already holds {', '.join(existing)} (use --resume to continue, --force to replace)"
-        )
+        kwargs["n_samples"] = SCHEMA.keys["run"].keys["n_samples"].check(args.samples, "--samples", {})
+    out = output_folder(args)
+    try:
+        check_output_folder(out, OUTPUTS, force=args.force or args.resume)
+    except FileExistsError as error:
+        raise FileExistsError(f"{error}; or --resume to continue") from None
     describe = {"config": path.read_text(), "samples": args.samples}
+    if jax.process_index() == 0:
+        args.progress(
+            f"montecarlo: {kwargs['n_samples']} rollouts of {kwargs['t1']:g} s on {len(jax.local_devices())} "
+            "device(s) (compiling first)"
+        )
     start = time.perf_counter()
     result = montecarlo(
         model,
@@ -90,7 +116,7 @@ def run(args) -> int:
         out=out,
         resume=args.resume,
         overwrite=args.force,
-        progress=ProgressBar() if jax.process_index() == 0 else None,
+        progress=ProgressBar() if jax.process_index() == 0 and not args.quiet else None,
         describe=describe,
         **kwargs,
     )

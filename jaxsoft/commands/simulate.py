@@ -1,23 +1,10 @@
 """`jaxsoft simulate CONFIG.toml [--out DIR] [--force]`: one rollout from a TOML file,
 written as a log (CSV + JSON sidecar, the format `jaxsoft identify` reads) and PNG plots.
 
-Config layout (see `examples/*.toml`; relative paths are relative to the config file):
-
-    params_file = "params.json"   optional: Params fields from `jaxsoft identify` (JSON or TOML)
-    [model]    kind = "pcc" | "paper2007", n_sections = 3
-    [params]   preset = "soft_arm" | "paper2007" (with total_mass, kg), and/or Params fields
-               (mass, kb, ke, rest_length, damping, gravity); these override params_file
-    [initial]  q0 (2N,) m and 1/m (default: rest lengths, zero curvature), qd0 (default 0)
-    [inputs]   kind = "none" | "signals" | "table" | "computed_torque"
-               signals: [[inputs.signals]] type = "sinusoid" | "step" | "multisine" | "chirp",
-                        joint = 1..2N or "d1".."dN", "kappa1".."kappaN", and the signal's
-                        arguments (see `jaxsoft.control`); signals on one joint add up
-               table:   file = CSV with columns t, tau1..tau2N; interpolation = "linear" | "zoh"
-               computed_torque: kp, kv (scalar or (2N,)), and target = (2N,) or
-                        desired = { offset, amplitude, period, phase }: per joint
-                        q_d = offset + amplitude sin(2 pi t / period + phase)
-    [run]      dt (s), t1 (s), save_every = 1, solver = "rk4" | "semi_implicit_euler",
-               dtype = "float64" | "float32"
+The config layout is `SCHEMA` (printed by `jaxsoft simulate --help-config`; see
+`examples/*.toml`): optional `params_file` (Params fields from `jaxsoft identify`),
+`[model]`, `[params]` (override the params_file), `[initial]`, `[inputs]` (none, signals,
+table, computed_torque) and `[run]`. Relative paths are relative to the config file.
 """
 
 from __future__ import annotations
@@ -27,19 +14,138 @@ import sys
 import tomllib
 from pathlib import Path
 
-from jaxsoft.config import check_keys as _check_keys
-from jaxsoft.config import model_from_table, params_from_table, read_toml
-from jaxsoft.config import positive as _positive
-from jaxsoft.config import vector as _vector
+from jaxsoft.commands._common import common_arguments
+from jaxsoft.config import (
+    MODEL,
+    PARAMS,
+    Joint,
+    model_from_table,
+    n_sections_of,
+    params_from_table,
+    q0_lengths_positive,
+)
+from jaxsoft.outputs import check_output_folder
+from jaxsoft.schema import Choice, ConfigError, Each, Number, Table, Tagged, Text, Vector, check, read_toml
 
 LOG_NAME = "trajectory.csv"
-_TABLES = {"model", "params", "params_file", "initial", "inputs", "run"}
-_SIGNAL_ARGS = {
-    "sinusoid": ({"amplitude", "period"}, {"phase", "offset"}),
-    "step": ({"amplitude"}, {"t_step", "offset"}),
-    "multisine": ({"amplitudes", "frequencies"}, {"phases"}),
-    "chirp": ({"amplitude", "f0", "f1", "duration"}, {"t_start"}),
-}
+_POSITIVE = Number(low=0, open_low=True)
+_JOINT = Joint("joint driven", required=True)
+_SIGNALS = Tagged(
+    "one input signal on one joint (jaxsoft.control); signals on one joint add up",
+    tag="type",
+    variants={
+        "sinusoid": Table(keys={
+            "joint": _JOINT,
+            "amplitude": Number("amplitude", "N or N m^2", required=True),
+            "period": Number("period", "s", low=0, open_low=True, required=True),
+            "phase": Number("phase", "rad", default=0.0),
+            "offset": Number("offset", "N or N m^2", default=0.0),
+        }),
+        "step": Table(keys={
+            "joint": _JOINT,
+            "amplitude": Number("step height", "N or N m^2", required=True),
+            "t_step": Number("time of the step", "s", default=0.0),
+            "offset": Number("value before the step", "N or N m^2", default=0.0),
+        }),
+        "multisine": Table(
+            keys={
+                "joint": _JOINT,
+                "amplitudes": Vector("amplitude per tone", "N or N m^2", scalar=False, required=True),
+                "frequencies": Vector("frequency per tone", "Hz", scalar=False, range=Number(low=0), required=True),
+                "phases": Vector("phase per tone (default 0)", "rad", scalar=False),
+            },
+            checks=(lambda v, where, ctx: _same_lengths(v, where, ("amplitudes", "frequencies", "phases")),),
+        ),
+        "chirp": Table(keys={
+            "joint": _JOINT,
+            "amplitude": Number("amplitude", "N or N m^2", required=True),
+            "f0": Number("start frequency", "Hz", low=0, required=True),
+            "f1": Number("end frequency", "Hz", low=0, required=True),
+            "duration": Number("sweep duration", "s", low=0, open_low=True, required=True),
+            "t_start": Number("start of the sweep", "s", default=0.0),
+        }),
+    },
+)  # fmt: skip
+
+
+def _same_lengths(values, where, names):
+    lengths = {name: len(values[name]) for name in names if name in values}
+    if len(set(lengths.values())) > 1:
+        raise ConfigError(f"{where}: {', '.join(lengths)} need one value each per tone, got {lengths}")
+
+
+def _target_or_desired(values, where, ctx):
+    if ("target" in values) == ("desired" in values):
+        raise ConfigError(
+            f"{where}: computed_torque needs target = [...] or desired = {{offset, amplitude, period}} (one of them)"
+        )
+
+
+def _dt_within_t1(values, where, ctx):
+    if values["dt"] > values["t1"]:
+        raise ConfigError(f"{where}: dt ({values['dt']} s) must not exceed t1 ({values['t1']} s)")
+
+
+SCHEMA = Table(
+    "a `jaxsoft simulate` config (relative paths are relative to the config file)",
+    keys={
+        "params_file": Text("Params fields from a JSON or TOML file (jaxsoft identify's params.json)"),
+        "model": MODEL,
+        "params": PARAMS,
+        "initial": Table(
+            "initial state",
+            keys={
+                "q0": Vector("initial lengths and curvatures (default: rest lengths, straight)", "m and 1/m",
+                             size="2N"),
+                "qd0": Vector("initial rates", "m/s and 1/(m s)", size="2N", default=0.0),
+            },
+            checks=(q0_lengths_positive,),
+        ),
+        "inputs": Tagged(
+            "the generalized forces tau (N on lengths, N m^2 on curvatures)",
+            tag="kind",
+            default="none",
+            variants={
+                "none": Table(),
+                "signals": Table(keys={"signals": Each("[[inputs.signals]] tables", item=_SIGNALS, required=True)}),
+                "table": Table(keys={
+                    "file": Text("CSV with columns t, tau1..tau2N", required=True),
+                    "interpolation": Choice("between rows", choices=("linear", "zoh"), default="linear"),
+                }),
+                "computed_torque": Table(
+                    keys={
+                        "kp": Vector("proportional gain", "1/s^2", size="2N", default=100.0),
+                        "kv": Vector("derivative gain", "1/s", size="2N", default=1.0),
+                        "target": Vector("set point q_d", "m and 1/m", size="2N", scalar=False),
+                        "desired": Table(
+                            "q_d = offset + amplitude sin(2 pi t / period + phase), per joint",
+                            keys={
+                                "offset": Vector("offset", "m and 1/m", size="2N", required=True),
+                                "amplitude": Vector("amplitude", "m and 1/m", size="2N", default=0.0),
+                                "phase": Vector("phase", "rad", size="2N", default=0.0),
+                                "period": Vector("period", "s", size="2N", range=_POSITIVE, required=True),
+                            },
+                        ),
+                    },
+                    checks=(_target_or_desired,),
+                ),
+            },
+        ),
+        "run": Table(
+            "the rollout",
+            required=True,
+            keys={
+                "dt": Number("time step", "s", low=0, open_low=True, required=True),
+                "t1": Number("duration", "s", low=0, open_low=True, required=True),
+                "save_every": Number("save every n-th step", low=1, integer=True, default=1),
+                "solver": Choice("integrator", choices=("rk4", "semi_implicit_euler"), default="rk4"),
+                "dtype": Choice("float type (float64 turns on jax_enable_x64)", choices=("float64", "float32"),
+                                default="float64"),
+            },
+            checks=(_dt_within_t1,),
+        ),
+    },
+)  # fmt: skip
 
 
 def register(subparsers):
@@ -52,8 +158,13 @@ def register(subparsers):
     parser.add_argument("config", help="config file (TOML)")
     parser.add_argument("--out", help="output folder (default: <config stem>_simulate next to the config)")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs")
-    parser.add_argument("--quiet", action="store_true", help="no progress line")
-    parser.set_defaults(run=run)
+    common_arguments(parser, SCHEMA)
+    parser.set_defaults(run=run, interrupted=interrupted)
+
+
+def interrupted(args):
+    """What an interrupt leaves: nothing (outputs are written at the end, atomically)."""
+    return "nothing written (outputs are written only at the end); rerun the same command to start again"
 
 
 def read_params_file(path):
@@ -61,42 +172,28 @@ def read_params_file(path):
     from jaxsoft.params import _FIELDS
 
     path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such params_file")
     text = path.read_text()
     try:
         data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as error:
-        raise ValueError(f"{path}: cannot parse: {error}") from None
-    values = {name: data[name] for name in _FIELDS if name in data}
+        raise ConfigError(f"{path}: cannot parse: {error}") from None
+    values = {name: data[name] for name in _FIELDS if isinstance(data, dict) and name in data}
     if not values:
-        raise ValueError(f"{path}: no Params fields ({', '.join(_FIELDS)}) found")
+        raise ConfigError(f"{path}: no Params fields ({', '.join(_FIELDS)}) found")
     return values
-
-
-def _joint(value, n_sections, where):
-    names = [f"d{i}" for i in range(1, n_sections + 1)] + [f"kappa{i}" for i in range(1, n_sections + 1)]
-    if isinstance(value, str) and value in names:
-        return names.index(value)
-    if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= 2 * n_sections:
-        return value - 1
-    raise ValueError(f"{where}: joint must be 1..{2 * n_sections} or one of {names}, got {value!r}")
 
 
 def _signals(specs, n_sections):
     from jaxsoft import control
 
-    if not isinstance(specs, list) or not specs:
-        raise ValueError("[inputs]: kind = 'signals' needs at least one [[inputs.signals]] entry")
     parts = []
-    for i, spec in enumerate(specs):
-        where = f"[[inputs.signals]] #{i + 1}"
-        spec = dict(spec) if isinstance(spec, dict) else {}
-        kind = spec.pop("type", None)
-        if kind not in _SIGNAL_ARGS:
-            raise ValueError(f"{where}: type must be one of {sorted(_SIGNAL_ARGS)}, got {kind!r}")
-        joint = _joint(spec.pop("joint", None), n_sections, where)
-        required, optional = _SIGNAL_ARGS[kind]
-        _check_keys(spec, optional, where, required)
-        parts.append(control.on_joint(getattr(control, kind)(**spec), joint, 2 * n_sections))
+    for spec in specs:
+        args = {k: v for k, v in spec.items() if k not in ("type", "joint")}
+        args = {k: v.tolist() if hasattr(v, "tolist") else v for k, v in args.items()}
+        signal = getattr(control, spec["type"])(**args)
+        parts.append(control.on_joint(signal, spec["joint"], 2 * n_sections))
     return control.add(*parts)
 
 
@@ -105,42 +202,32 @@ def _table(table, base, n_sections):
 
     from jaxsoft.integrate import InputTable
 
-    _check_keys(table, {"interpolation"}, "[inputs]", {"kind", "file"})
     path = base / table["file"]
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such input table ([inputs] file)")
     names = ["t"] + [f"tau{i}" for i in range(1, 2 * n_sections + 1)]
     try:
         data = np.genfromtxt(path, delimiter=",", names=True)
     except ValueError as error:
-        raise ValueError(f"{path}: cannot read the CSV: {error}") from None
+        raise ConfigError(f"{path}: cannot read the CSV: {error}") from None
     missing = [name for name in names if name not in (data.dtype.names or ())]
     if missing:
-        raise ValueError(f"{path}: missing columns {missing}")
+        raise ConfigError(f"{path}: missing columns {missing}")
     t = np.atleast_1d(data["t"])
     tau = np.stack([np.atleast_1d(data[name]) for name in names[1:]], axis=1)
     if t.size < 2 or np.any(np.diff(t) <= 0) or not np.all(np.isfinite(tau)):
-        raise ValueError(f"{path}: need >= 2 rows, strictly increasing t and finite tau")
-    return InputTable(t, tau, table.get("interpolation", "linear"))
+        raise ConfigError(f"{path}: need >= 2 rows, strictly increasing t and finite tau")
+    return InputTable(t, tau, table["interpolation"])
 
 
-def _desired(table, n_sections):
+def _desired(table):
     import jax.numpy as jnp
 
-    n = 2 * n_sections
     if "target" in table:
-        target = _vector(table["target"], n, "[inputs] target")
+        target = table["target"]
         return lambda t: jnp.asarray(target, jnp.result_type(t, float)) + 0 * t
-    spec = table.get("desired")
-    if spec is None:
-        raise ValueError(
-            "[inputs]: computed_torque needs target = [...] or desired = {offset, amplitude, period}"
-        )
-    _check_keys(spec, {"amplitude", "phase"}, "[inputs] desired", {"offset", "period"})
-    offset = _vector(spec["offset"], n, "[inputs] desired.offset")
-    amplitude = _vector(spec.get("amplitude", 0.0), n, "[inputs] desired.amplitude")
-    phase = _vector(spec.get("phase", 0.0), n, "[inputs] desired.phase")
-    period = _vector(spec["period"], n, "[inputs] desired.period")
-    if not (period > 0).all():
-        raise ValueError("[inputs] desired.period must be positive")
+    spec = table["desired"]
+    offset, amplitude, phase, period = (spec[k] for k in ("offset", "amplitude", "phase", "period"))
 
     def desired(t):
         return offset + amplitude * jnp.sin(2 * jnp.pi * t / period + phase)
@@ -151,71 +238,45 @@ def _desired(table, n_sections):
 def _inputs(table, base, model, params):
     from jaxsoft.control import ComputedTorque
 
-    kind = table.get("kind", "none")
-    n = model.n_sections
-    if kind == "none":
-        _check_keys(table, {"kind"}, "[inputs]")
-        return None, None
+    kind = table["kind"]
     if kind == "signals":
-        _check_keys(table, {"kind", "signals"}, "[inputs]")
-        return _signals(table.get("signals"), n), None
+        return _signals(table["signals"], model.n_sections), None
     if kind == "table":
-        return _table(table, base, n), None
+        return _table(table, base, model.n_sections), None
     if kind == "computed_torque":
-        _check_keys(table, {"kind", "kp", "kv", "target", "desired"}, "[inputs]")
-        desired = _desired(table, n)
-        gains = {
-            k: _vector(table.get(k.lower(), d), 2 * n, f"[inputs] {k.lower()}")
-            for k, d in (("Kp", 100.0), ("Kv", 1.0))
-        }
-        return ComputedTorque(model, params, desired, **gains), desired
-    raise ValueError(f"[inputs]: kind must be 'none', 'signals', 'table' or 'computed_torque', got {kind!r}")
+        desired = _desired(table)
+        return ComputedTorque(model, params, desired, Kp=table["kp"], Kv=table["kv"]), desired
+    return None, None
 
 
 def load_config(path):
-    """Parse and validate a simulate config: a dict with `model`, `params`, `q0`, `qd0`,
-    `inputs`, `desired` (or None), `run` (`dt`, `t1`, `save_every`, `solver`) and `dtype`."""
+    """Parse and validate a simulate config (`SCHEMA`) before any work: a dict with `model`,
+    `params`, `q0`, `qd0`, `inputs`, `desired` (or None), `run` (`dt`, `t1`, `save_every`,
+    `solver`) and `dtype`. Problems raise `ConfigError` naming the file, table and key."""
     import jax
     import numpy as np
 
     path = Path(path)
-    config = read_toml(path)
-    _check_keys(config, _TABLES, str(path))
-    model = model_from_table(config.get("model", {}))
-    kind = config.get("model", {}).get("kind", "pcc")
-    n_sections = model.n_sections
-
-    run = dict(config.get("run", {}))
-    _check_keys(run, {"save_every", "solver", "dtype"}, "[run]", {"dt", "t1"})
-    dtype = run.pop("dtype", "float64")
-    if dtype not in ("float32", "float64"):
-        raise ValueError(f"[run]: dtype must be 'float32' or 'float64', got {dtype!r}")
+    raw = read_toml(path)
+    n_sections = n_sections_of(raw, path)
+    config = check(raw, SCHEMA, path, {"N": n_sections})
+    model = model_from_table(config["model"])
+    run = config["run"]
+    dtype = run.pop("dtype")
     jax.config.update("jax_enable_x64", dtype == "float64")
-    dt, t1 = _positive(run, "dt", "[run]"), _positive(run, "t1", "[run]")
-    save_every = run.get("save_every", 1)
-    if isinstance(save_every, bool) or not isinstance(save_every, int) or save_every < 1:
-        raise ValueError(f"[run]: save_every must be a positive integer, got {save_every!r}")
-    run_args = {"dt": dt, "t1": t1, "save_every": save_every, "solver": run.get("solver", "rk4")}
-
     file_values = {}
     if "params_file" in config:
         file_values = read_params_file(path.parent / config["params_file"])
-    params = params_from_table(config.get("params", {}), n_sections, file_values).astype(dtype)
-
-    initial = config.get("initial", {})
-    _check_keys(initial, {"q0", "qd0"}, "[initial]")
-    q0 = _vector(
-        initial.get("q0", list(np.asarray(params.rest_length)) + [0.0] * n_sections),
-        2 * n_sections,
-        "[initial] q0",
-    )
-    if np.any(q0[:n_sections] <= 0):
-        raise ValueError(f"[initial] q0: section lengths must be positive, got {q0[:n_sections].tolist()}")
-    qd0 = _vector(initial.get("qd0", 0.0), 2 * n_sections, "[initial] qd0")
-    inputs, desired = _inputs(dict(config.get("inputs", {})), path.parent, model, params)
+    try:
+        params = params_from_table(config["params"], n_sections, file_values).astype(dtype)
+    except ConfigError as error:
+        raise ConfigError(f"{path}: {error}") from None
+    initial = config["initial"]
+    q0 = initial.get("q0", np.concatenate([np.asarray(params.rest_length), np.zeros(n_sections)]))
+    inputs, desired = _inputs(config["inputs"], path.parent, model, params)
     return {
-        "model": model, "model_kind": kind, "params": params, "q0": q0.astype(dtype), "qd0": qd0.astype(dtype),
-        "inputs": inputs, "desired": desired, "run": run_args, "dtype": dtype,
+        "model": model, "model_kind": config["model"]["kind"], "params": params, "q0": q0.astype(dtype),
+        "qd0": initial["qd0"].astype(dtype), "inputs": inputs, "desired": desired, "run": run, "dtype": dtype,
     }  # fmt: skip
 
 
@@ -241,12 +302,12 @@ def run(args) -> int:
     out = Path(args.out) if args.out else config_path.parent / f"{config_path.stem}_simulate"
     spec = load_config(config_path)
     model, params, runargs = spec["model"], spec["params"], spec["run"]
-    outputs = [out / LOG_NAME, io.sidecar_path(out / LOG_NAME)]
-    outputs += [out / f"{name}.png" for name in plot.plot_names(spec["desired"] is not None)]
-    existing = [str(p) for p in outputs if p.exists()]
-    if existing and not args.force:
-        raise FileExistsError(f"{', '.join(existing)} exist (use --force to overwrite)")
+    outputs = [LOG_NAME, io.sidecar_path(LOG_NAME).name]
+    outputs += [f"{name}.png" for name in plot.plot_names(spec["desired"] is not None)]
+    check_output_folder(out, outputs, force=args.force)
 
+    n_steps = round(runargs["t1"] / runargs["dt"])
+    args.progress(f"simulate: {n_steps} {runargs['solver']} steps of {runargs['dt']:g} s (compiling first)")
     progress = None if args.quiet else _progress(sys.stderr, runargs["t1"])
     traj = simulate_in_chunks(
         model, params, spec["q0"], spec["qd0"], spec["inputs"], **runargs, progress=progress
