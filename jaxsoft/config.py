@@ -77,6 +77,19 @@ def q0_lengths_positive(values, where, ctx):
         raise ConfigError(f"{where} q0: section lengths must be positive, got {values['q0'][:n].tolist()}")
 
 
+def whole_steps(values, where, ctx):
+    """Table check of a `[run]`: `dt <= t1`, and `t1` a whole number of steps and of save intervals."""
+    from jaxsoft.integrate import _step_count
+
+    dt, t1 = values["dt"], values["t1"]
+    if dt > t1:
+        raise ConfigError(f"{where}: dt ({dt} s) must not exceed t1 ({t1} s)")
+    try:
+        _step_count(dt, t1, values.get("save_every", 1))
+    except ValueError as error:
+        raise ConfigError(f"{where}: {error}") from None
+
+
 def _total_mass_needs_paper_preset(values, where, ctx):
     if "total_mass" in values and values.get("preset") != "paper2007":
         raise ConfigError(f"{where}: total_mass needs preset = 'paper2007' (otherwise give mass per section)")

@@ -60,10 +60,13 @@ def check_log(log, rest_length=None, max_length_m=MAX_LENGTH_M):
         worst = float(ratio[np.argmax(np.abs(np.log(ratio)))])
         if not 1 / MAX_REST_RATIO <= worst <= MAX_REST_RATIO:
             unit = _unit_factor(max(worst, 1 / worst))
-            which = f"the log in {unit} labelled m" if worst > 1 else f"the rest lengths in {unit} given as m"
+            if worst > 1:
+                which = f"the log in {unit} labelled m? ({hint})"
+            else:
+                which = f"the rest lengths in {unit} given as m? (rest_length is in m)"
             raise PlausibilityError(
-                f"{log.source}: mean section lengths are {worst:.3g} x the rest lengths {np.asarray(rest_length).tolist()} m: "
-                f"{which}? ({hint})"
+                f"{log.source}: mean section lengths are {worst:.3g} x the rest lengths "
+                f"{np.asarray(rest_length).tolist()} m: {which}"
             )
     bend = float(np.max(np.abs(kappa * d)))
     if bend > MAX_BEND_RAD:

@@ -303,7 +303,7 @@ class Tagged(Spec):
         if not isinstance(value, dict):
             raise ConfigError(f"{where}: expected a table such as {{ {self.tag} = ... }}, got {_got(value)}")
         name = value.get(self.tag, self.default)
-        if name not in self.variants:
+        if not isinstance(name, str) or name not in self.variants:
             choices = sorted(self.variants)
             raise ConfigError(f"{_child(where, self.tag, self)} must be one of {choices}, got {_got(name)}")
         rest = {k: v for k, v in value.items() if k != self.tag}

@@ -22,4 +22,5 @@ class _HelpConfig(argparse.Action):
         self.schema = schema
 
     def __call__(self, parser, namespace, values, option_string=None):
-        parser.exit(0, self.schema.describe() + "\n")
+        print(self.schema.describe())
+        parser.exit(0)

@@ -23,6 +23,7 @@ from jaxsoft.config import (
     n_sections_of,
     params_from_table,
     q0_lengths_positive,
+    whole_steps,
 )
 from jaxsoft.outputs import check_output_folder
 from jaxsoft.schema import Choice, ConfigError, Each, Number, Table, Tagged, Text, Vector, check, read_toml
@@ -81,11 +82,6 @@ def _target_or_desired(values, where, ctx):
         )
 
 
-def _dt_within_t1(values, where, ctx):
-    if values["dt"] > values["t1"]:
-        raise ConfigError(f"{where}: dt ({values['dt']} s) must not exceed t1 ({values['t1']} s)")
-
-
 SCHEMA = Table(
     "a `jaxsoft simulate` config (relative paths are relative to the config file)",
     keys={
@@ -142,7 +138,7 @@ SCHEMA = Table(
                 "dtype": Choice("float type (float64 turns on jax_enable_x64)", choices=("float64", "float32"),
                                 default="float64"),
             },
-            checks=(_dt_within_t1,),
+            checks=(whole_steps,),
         ),
     },
 )  # fmt: skip

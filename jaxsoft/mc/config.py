@@ -29,6 +29,7 @@ from jaxsoft.config import (
     n_sections_of,
     params_from_table,
     q0_lengths_positive,
+    whole_steps,
 )
 from jaxsoft.mc.run import channel_names
 from jaxsoft.mc.sampling import PerSample, Posterior, distribution
@@ -92,12 +93,11 @@ def _amplitude_once(values, where, ctx):
         raise ConfigError(f"{where}: sinusoid needs amplitude or amplitude_dist (one of them)")
 
 
-def _chunk_multiple_of_batch(values, where, ctx):
+def _run_checks(values, where, ctx):
     batch, chunk = values.get("batch_size"), values.get("chunk_size")
     if batch is not None and chunk is not None and chunk % batch:
         raise ConfigError(f"{where}: chunk_size ({chunk}) must be a multiple of batch_size ({batch})")
-    if values["dt"] > values["t1"]:
-        raise ConfigError(f"{where}: dt ({values['dt']} s) must not exceed t1 ({values['t1']} s)")
+    whole_steps(values, where, ctx)
 
 
 _STATE_UNIT = "m and 1/m"
@@ -164,7 +164,7 @@ SCHEMA = Table(
                 "n_bins": Number("histogram bins per time and channel", low=1, integer=True),
                 "store_trajectories": Flag("keep every rollout in trajectories/"),
             },
-            checks=(_chunk_multiple_of_batch,),
+            checks=(_run_checks,),
         ),
         "plots": Table(keys={
             "histograms": Names("channels histogrammed at t1", choices=lambda ctx: channel_names(ctx["N"]),
