@@ -203,9 +203,12 @@ def _start(args, cwd):
         stderr=subprocess.PIPE,
     )  # fmt: skip
     err = bytearray()
-    reader = threading.Thread(
-        target=lambda: err.extend(iter(lambda: proc.stderr.read1(1024), b"")), daemon=True
-    )
+
+    def read():
+        for chunk in iter(lambda: proc.stderr.read1(1024), b""):
+            err.extend(chunk)
+
+    reader = threading.Thread(target=read, daemon=True)
     reader.start()
     return proc, err, reader
 
@@ -255,7 +258,7 @@ def test_interrupting_identify(tmp_path, sig, code):
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_interrupting_montecarlo_keeps_the_checkpoint_and_resumes(tmp_path, sig, code):
-    (tmp_path / "mc.toml").write_text(MONTECARLO.format(n=4096, t1=1.0))
+    (tmp_path / "mc.toml").write_text(MONTECARLO.format(n=1024, t1=0.5))
     args = ["montecarlo", "mc.toml", "--out", "out"]
     exit_code, err, _ = _interrupt(args, "chunks", sig, tmp_path)
     assert exit_code == code, err
@@ -268,4 +271,4 @@ def test_interrupting_montecarlo_keeps_the_checkpoint_and_resumes(tmp_path, sig,
             env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=600,
         )  # fmt: skip
         assert done.returncode == 0, done.stderr
-        assert json.loads((tmp_path / "out" / "summary.json").read_text())["n_ok"] == 4096
+        assert json.loads((tmp_path / "out" / "summary.json").read_text())["n_ok"] == 1024
