@@ -84,10 +84,11 @@ def whole_steps(values, where, ctx):
     dt, t1 = values["dt"], values["t1"]
     if dt > t1:
         raise ConfigError(f"{where}: dt ({dt} s) must not exceed t1 ({t1} s)")
+    save_every = values.get("save_every", 1)
     try:
-        _step_count(dt, t1, values.get("save_every", 1))
+        _step_count(dt, t1, save_every)
     except ValueError as error:
-        raise ConfigError(f"{where}: {error}") from None
+        raise ConfigError(f"{where}: t1 = {t1} s, dt = {dt} s, save_every = {save_every}: {error}") from None
 
 
 def _total_mass_needs_paper_preset(values, where, ctx):

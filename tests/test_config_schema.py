@@ -219,6 +219,12 @@ def write_and_load(tmp_path, config, load):
         ),
         ("identify", ("fit", "holdout"), 1.5, r"\[fit\] holdout must be a number 0 <= x < 1, got 1.5"),
         ("identify", ("fit", "holdout"), 1.0, r"holdout must be a number 0 <= x < 1"),
+        (
+            "identify",
+            ("fit", "holdout"),
+            0.95,
+            r"holdout = 0.95 leaves 3 of the shortest log's 50 samples to fit",
+        ),
         ("identify", ("bounds", "kb"), [1e3, 1e-3], r"\[bounds\] kb: low must be below high"),
         ("identify", ("bounds", "kb"), "1e-3, 1e3", r"\[bounds\] kb: expected \[low, high\], got a string"),
         ("identify", ("bounds", "ke"), [[1.0, 2.0], 1e7], r"\[bounds\] ke low: expected 1 values"),
@@ -280,8 +286,18 @@ def write_and_load(tmp_path, config, load):
         ),
         ("montecarlo", ("params", "total_mass"), 1.0, r"total_mass needs preset = 'paper2007'"),
         ("simulate", ("run", "dt"), 1.0, r"\[run\]: dt \(1.0 s\) must not exceed t1"),
-        ("simulate", ("run", "dt"), 3e-3, r"\[run\]: t1 = 0.2 is not a whole number of steps dt = 0.003"),
-        ("montecarlo", ("run", "save_every"), 3, r"\[run\]: the 20 steps are not a whole number of save"),
+        (
+            "simulate",
+            ("run", "dt"),
+            3e-3,
+            r"\[run\]: t1 = 0.2 s, dt = 0.003 s, save_every = 10: t1 = 0.2 is not a whole number",
+        ),
+        (
+            "montecarlo",
+            ("run", "save_every"),
+            3,
+            r"save_every = 3: the 20 steps are not a whole number of save",
+        ),
         (
             "simulate",
             ("run", "dt"),

@@ -131,7 +131,8 @@ def interrupted(args):
 def load_job(path, args=None):
     """Read and check a job file (`SCHEMA`; None: an empty job) merged with the command-line
     options in `args`: `{logs, validate, model, free, fixed, init, bounds, priors, fit}`, with
-    log paths resolved relative to the job file. Shapes are checked by `check_job_shapes`."""
+    log paths resolved relative to the job file, and `raw` (the merged TOML values, for
+    `check_job_shapes`, which checks the shapes once the logs give N)."""
     raw = {} if path is None else read_toml(path)
     where = path or "command line"
     options = {}
@@ -161,6 +162,12 @@ def check_job_shapes(job, logs, where):
     the sampling; returns the job with values broadcast to their shapes."""
     checked = check(job["raw"], SCHEMA, where, {"N": logs[0].n_sections})
     segment_s, dt = checked["fit"].get("segment_s"), max(log.dt for log in logs)
+    holdout, samples = checked["fit"].get("holdout", 0.0), min(log.t.size for log in logs)
+    if round(samples * (1 - holdout)) < 4:
+        raise ConfigError(
+            f"{where}: [fit] holdout = {holdout} leaves {round(samples * (1 - holdout))} of the shortest log's "
+            f"{samples} samples to fit (at least 4 needed)"
+        )
     if segment_s is not None and segment_s <= dt:
         raise ConfigError(
             f"{where}: [fit] segment_s = {segment_s} s must be longer than a log sample ({dt:.4g} s)"

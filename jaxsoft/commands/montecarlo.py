@@ -47,7 +47,7 @@ def interrupted(args):
     """What an interrupt leaves: the finished chunks' checkpoint in the output folder."""
     out = output_folder(args)
     if not any(out.glob("state_p*of*.npz")):
-        return f"no chunk finished, nothing kept in {out}: rerun the same command (with --force)"
+        return f"no chunk finished, nothing kept in {out}: rerun the same command"
     return (
         f"the finished chunks are kept in {out} (state_p*.npz checkpoints); continue with "
         f"`jaxsoft montecarlo {args.config} --out {out} --resume`"
