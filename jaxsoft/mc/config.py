@@ -82,7 +82,8 @@ def dist_spec(doc, size, unit="", centre=_ANY):
             "lognormal": Table(keys={"sigma": value("standard deviation of the log (0.1: about 10 %)", POSITIVE,
                                                     unit="", required=True),
                                      "median": value("median (default: the nominal value)", POSITIVE)}),
-            "uniform": Table(keys={"low": value("lower end", required=True), "high": value("upper end", required=True)},
+            "uniform": Table(keys={"low": value("lower end", centre, required=True),
+                                   "high": value("upper end", centre, required=True)},
                              checks=(_low_below_high,)),
         },
     )  # fmt: skip
