@@ -100,6 +100,9 @@ SCHEMA = Table(
 )  # fmt: skip
 
 
+FIT_KEYS = tuple(SCHEMA.keys["fit"].keys)  # the [fit] keys: keyword arguments of `fit`
+
+
 def register(subparsers):
     parser = subparsers.add_parser(
         "identify",
