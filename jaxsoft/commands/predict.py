@@ -27,7 +27,13 @@ def register(subparsers):
     parser.add_argument("--out", help="output folder (default: <first log stem>_predict)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
-    parser.set_defaults(run=run)
+    parser.add_argument("--quiet", action="store_true", help="no progress lines (errors and results only)")
+    parser.set_defaults(run=run, interrupted=interrupted)
+
+
+def interrupted(args):
+    """What an interrupt leaves: nothing (outputs are written at the end)."""
+    return "nothing written (outputs are written only at the end): rerun the same command"
 
 
 def run(args) -> int:

@@ -29,6 +29,7 @@ from jaxsoft.identify.problem import (
 from jaxsoft.identify.segments import spread_over_devices
 from jaxsoft.io import Log
 from jaxsoft.params import Params
+from jaxsoft.plausibility import check_log
 
 SOLVERS = ("lm", "optax")
 CHI2_WARNING = 4.0  # chi^2/dof above this: the residuals are far above the noise level
@@ -150,6 +151,7 @@ def fit(
     robust_scale=1.0,
     initial="fit",
     callback=None,
+    progress=None,
 ):
     """Fit model parameters to logs: equation error, then multiple-shooting output error.
 
@@ -182,12 +184,17 @@ def fit(
       damped rate times h <= 2, `output_error.substeps`).
     - `max_iter`, `ftol`: stop after `max_iter` iterations (per pass) or when an accepted
       step lowers the cost by less than `ftol` (relative).
-    - `callback(iteration, cost, lam, step)`: progress (`lam`, `step` NaN for optax).
+    - `callback(iteration, cost, lam, step)`: after each iteration (`lam`, `step` NaN for
+      optax); `progress(message)`: one line per stage as it starts.
+
+    Each log is checked for plausible values first (`jaxsoft.plausibility.check_log`: a
+    clear error for a likely unit mistake, warnings otherwise).
 
     **Returns:** a `FitResult`.
     """
     begin = time.perf_counter()
     timings = {}
+    say = progress or (lambda message: None)
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     if jacobian not in ("fd", "jvp"):
@@ -195,6 +202,7 @@ def fit(
     if initial not in INITIAL_STATES:
         raise ValueError(f"initial must be one of {INITIAL_STATES}, got {initial!r}")
     logs = as_logs(logs)
+    checks = [w for log in logs for w in check_log(log, _given_rest_length(fixed, init))]
     problem = make_problem(
         logs, model=model, free=free, fixed=fixed, bounds=bounds, priors=priors, noise_std=noise_std,
         segment_s=segment_s, free_states=free_states, holdout=holdout, window_s=window_s, robust=robust,
@@ -226,19 +234,24 @@ def fit(
             )
             return solution, blocks(solution.variables.log_params, solution.variables.states)
 
-        refined = refine(problem, problem.variables(start.params), logs, solve, omega_dt)
+        say(
+            f"output error ({solver}): {problem.segments.count} segments of {problem.segments.length} samples"
+        )
+        refined = refine(problem, problem.variables(start.params), logs, solve, omega_dt, say)
         timings["output_error"] = time.perf_counter() - begin - timings["initializer"]
         stats, n_residuals = estimate_uncertainty(refined)
         params = refined.problem.params(refined.solution.variables)
         fit_metrics, traces = fit_traces(refined.normal.r, problem.segments, logs, noise)
         clock = time.perf_counter()
+        if predictions:
+            say(f"{len(predictions)} open-loop prediction(s)")
         entries, predicted = predict(
             refined.problem.model, params, predictions, refined.problem.n_sub, initial, window_s, ahead
         )
         timings["predict"] = time.perf_counter() - clock
     timings["total"] = time.perf_counter() - begin
     solution = refined.solution
-    warnings = start_warnings + refined.warnings + stats.warnings
+    warnings = checks + start_warnings + refined.warnings + stats.warnings
     placeholders = placeholder_fields(logs, problem.free, fixed)
     for name in placeholders:
         warnings.append(
@@ -297,6 +310,19 @@ def fit(
     )
 
 
+def _given_rest_length(fixed, init):
+    """Rest lengths given in `fixed` or `init` (for the plausibility check), else None."""
+    for source in (init, fixed):
+        value = (
+            getattr(source, "rest_length", None)
+            if isinstance(source, Params)
+            else (source or {}).get("rest_length")
+        )
+        if value is not None:
+            return np.asarray(value, float)
+    return None
+
+
 def starting_point(problem, logs, init, window_s):
     """`(InitialEstimate, warnings)`: the equation-error estimate, or `init` (then the
     estimate's diagnostics are None), with the free fields clipped into the bounds."""
@@ -311,7 +337,7 @@ def starting_point(problem, logs, init, window_s):
     return start, list(start.warnings)
 
 
-def refine(problem, theta, logs, solve, omega_dt):
+def refine(problem, theta, logs, solve, omega_dt, say=lambda message: None):
     """Output error in up to `MAX_PASSES` passes: each with the sub-steps the current
     estimate needs (`output_error.substeps`), again if the fitted arm needs more.
     `solve(problem, theta) -> (Solution, NormalEquations)`. **Returns:** a `Refinement`."""
@@ -319,6 +345,7 @@ def refine(problem, theta, logs, solve, omega_dt):
     for attempt in range(1, MAX_PASSES + 1):
         n_sub, omega = output_error.substeps(problem.model, problem.params(theta), logs, omega_dt)
         problem = problem.with_substeps(n_sub)
+        say(f"pass {attempt}: {n_sub} RK4 sub-step(s) per sample (fastest mode {omega:.3g} rad/s)")
         solution, normal = solve(problem, theta)
         theta = solution.variables
         history += solution.history

@@ -186,7 +186,7 @@ def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9
     def step(log_params, states, state):
         (cost, states), grad = jax.value_and_grad(reduced, has_aux=True)(log_params, states)
         if line_search:  # along the step, the states stay at those refitted here
-            value_fn = lambda x: value(x, states)  # noqa: E731
+            value_fn = lambda x: value(x, states)
             updates, state = opt.update(grad, state, log_params, value=cost, grad=grad, value_fn=value_fn)
         else:
             updates, state = opt.update(grad, state, log_params)
