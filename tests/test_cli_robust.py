@@ -260,7 +260,7 @@ def test_interrupting_identify(tmp_path, sig, code):
 def test_interrupting_montecarlo_keeps_the_checkpoint_and_resumes(tmp_path, sig, code):
     (tmp_path / "mc.toml").write_text(MONTECARLO.format(n=1024, t1=0.5))
     args = ["montecarlo", "mc.toml", "--out", "out"]
-    exit_code, err, _ = _interrupt(args, "chunks", sig, tmp_path)
+    exit_code, err, _ = _interrupt(args, "] 1/64 chunks", sig, tmp_path)  # once a chunk is kept
     assert exit_code == code, err
     line = _one_line(err, "montecarlo", sig.name)
     assert "finished chunks are kept in out" in line and "--resume" in line, line

@@ -362,4 +362,4 @@ def test_help_config_prints_the_schema(capsys, command):
     text = capsys.readouterr().out
     expected = {"simulate": "dt          positive number; s; required", "identify": "holdout      number 0 <= x < 1",
                 "montecarlo": "sigma   (N,) numbers or one number, each positive; required"}[command]  # fmt: skip
-    assert expected in text, text
+    assert " ".join(expected.split()) in " ".join(text.split()), text  # columns widen with the keys

@@ -26,11 +26,11 @@ def log():
 def small(log):
     """A short problem: the first 0.6 s in 3 segments, 2 sub-steps per sample."""
     short = dataclasses.replace(log, t=log.t[:31], q=log.q[:31], tau=log.tau[:31])
-    return make_problem([short], model=MODEL, free=("kb", "ke", "damping"), fixed=TRUE, segment_s=0.2, n_sub=2)
+    return make_problem([short], model=MODEL, free=("kb", "ke", "damping"), fixed=TRUE, segment_s=0.2)
 
 
 def test_grad_of_loss_matches_finite_differences(small):
-    theta = small.variables(TRUE.replace(kb=1.5 * TRUE.kb, damping=2 * TRUE.damping))
+    theta = small.variables(TRUE.replace(kb=1.2 * TRUE.kb, damping=1.3 * TRUE.damping))
     value, grad = jax.jit(jax.value_and_grad(loss))(theta, small)
     assert np.isfinite(value) and value > 0
     f = jax.jit(loss)
@@ -58,9 +58,9 @@ def test_loss_is_the_cost_levenberg_marquardt_minimises(small):
 
 
 def test_loss_vmaps_over_parameters(small):
-    thetas = jax.vmap(lambda s: dataclasses.replace(small.variables(TRUE), log_params=small.variables(TRUE).log_params + s))(
-        jnp.linspace(-0.1, 0.1, 3)[:, None] * jnp.ones(small.free.size)
-    )
+    truth = small.variables(TRUE)
+    shifts = jnp.outer(jnp.linspace(-0.1, 0.1, 3), jnp.ones(small.free.size))
+    thetas = jax.vmap(lambda shift: dataclasses.replace(truth, log_params=truth.log_params + shift))(shifts)
     batched = jax.jit(jax.vmap(loss, (0, None)))(thetas, small)
     one = [float(jax.jit(loss)(jax.tree_util.tree_map(lambda x: x[i], thetas), small)) for i in range(3)]
     np.testing.assert_allclose(batched, one, rtol=1e-12)
@@ -69,10 +69,11 @@ def test_loss_vmaps_over_parameters(small):
 
 @pytest.mark.parametrize("kind", ["huber", "cauchy"])
 def test_robust_weight_is_the_derivative_of_the_robust_cost(kind):
-    s = jnp.linspace(0.0, 30.0, 61)
+    s = jnp.linspace(0.0, 100.0, 201)
     derivative = jax.vmap(jax.grad(lambda x: robust_cost(x, kind, 2.0)))(s)
     np.testing.assert_allclose(robust_weight(s, kind, 2.0), derivative, rtol=1e-12)
-    np.testing.assert_allclose(robust_cost(s[:5], kind, 2.0), s[:5], rtol=0.1)  # least squares near 0
+    small = jnp.array([0.05, 0.2, 0.4])  # well below scale^2 = 4: least squares
+    np.testing.assert_allclose(robust_cost(small, kind, 2.0), small, rtol=0.05)
     assert float(robust_cost(s[-1], kind, 2.0)) < 0.5 * float(s[-1])  # outliers count for less
 
 
@@ -95,7 +96,7 @@ def test_huber_loss_resists_dropped_frames(log):
 def test_optax_recovers_the_truth_within_its_intervals(log):
     start = TRUE.replace(kb=1.5 * TRUE.kb, ke=TRUE.ke / 1.5)
     result = fit(log, model=MODEL, init=start, free=("kb", "ke"), fixed=TRUE, solver="optax",
-                 free_states=False, max_iter=60, open_loop=False)  # fmt: skip
+                 max_iter=60, open_loop=False)  # fmt: skip
     assert result.metrics["solver"] == "optax" and result.history[-1] < result.history[0]
     for name in ("kb", "ke"):
         low, high = result.ci95_low[name][0], result.ci95_high[name][0]
