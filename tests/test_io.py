@@ -109,13 +109,13 @@ def corrupt(kind, data):
     if kind == "missing_column":
         drop = data.draw(st.integers(1, len(names) - 1))
         lines = [",".join(c for j, c in enumerate(line.split(",")) if j != drop) for line in lines]
-        expect = ["missing column", names[drop]]
+        expect = [f"line 1: missing column(s) {names[drop]} for {N} sections"]
     elif kind == "renamed_column":
         new = lines[0].split(",")
         renamed = data.draw(st.integers(0, len(names) - 1))
         new[renamed] = new[renamed].upper() + "_x"
         lines[0] = ",".join(new)
-        expect = ["missing column", names[renamed]]
+        expect = [f"line 1: missing column(s) {names[renamed]} for {N} sections"]
     elif kind in ("nan", "inf", "text"):
         cells = lines[row].split(",")
         cells[col] = {
@@ -124,61 +124,64 @@ def corrupt(kind, data):
             "text": data.draw(st.sampled_from(["abc", "1.2.3", "--", "0x"])),
         }[kind]
         lines[row] = ",".join(cells)
-        expect = [f"line {row + 1}", names[col]]
+        problem = "is not a number" if kind == "text" else "is not finite"
+        expect = [f"line {row + 1}, column {names[col]!r}: {cells[col]!r} {problem}"]
     elif kind == "shuffled_times":
         body = lines[1:]
         i = data.draw(st.integers(0, len(body) - 2))
         body[i], body[i + 1] = body[i + 1], body[i]
         lines = [lines[0]] + body
-        expect = ["time", "decreasing"]
+        expect = [f"time is decreasing at sample {i + 1} "]
     elif kind == "repeated_time":
         i = data.draw(st.integers(1, len(lines) - 2))
         lines.insert(i + 1, lines[i])
-        expect = ["time", "repeated"]
+        expect = [f"time is repeated at sample {i} "]
     elif kind == "non_uniform":
         body = lines[1:]
-        del body[data.draw(st.integers(1, len(body) - 2))]
+        gap = data.draw(st.integers(1, len(body) - 2))
+        del body[gap]
         lines = [lines[0]] + body
-        expect = ["non-uniform sampling"]
+        expect = [f"non-uniform sampling at sample {gap} "]
     elif kind == "wrong_sections":
-        sidecar = {"n_sections": data.draw(st.sampled_from([1, 2, 4, 5]))}
-        expect = ["section"]
+        n = data.draw(st.sampled_from([1, 2, 4, 5]))
+        sidecar = {"n_sections": n}
+        expect = [f"missing column(s) d{N + 1}"] if n > N else [f"exceeds the {n} sections of the sidecar"]
     elif kind == "negative_length":
         cells = lines[row].split(",")
         d = data.draw(st.integers(1, N))
         cells[d] = "-0.1"
         lines[row] = ",".join(cells)
-        expect = [f"d{d}", "<= 0"]
+        expect = [f"section length d{d} = ", f"<= 0 at sample {row - 1}"]
     elif kind == "empty":
         lines = data.draw(st.sampled_from([[], [""], ["   "]]))
-        expect = ["empty"]
+        expect = ["empty file"]
     elif kind == "header_only":
         lines = lines[:1]
-        expect = ["no samples"]
+        expect = ["no samples after the header"]
     elif kind == "truncated":
         cut = data.draw(st.integers(1, lines[row].rfind(",")))  # at least the last field goes
         lines = lines[:row] + [lines[row][:cut]]
-        expect = [f"line {row + 1}"]
+        expect = [f"line {row + 1}: ", f"fields, the header has {len(names)}"]
     elif kind == "too_short":
         lines = lines[:5]
-        expect = ["too short"]
+        expect = ["only 4 samples: too short"]
     elif kind == "bad_sidecar":
-        sidecar = data.draw(
-            st.sampled_from(
-                [
-                    "{not json",
-                    '{"n_sections": "three"}',
-                    '{"section_mass_kg": [1, -1, 1]}',
-                    '{"gravity_m_s2": "g"}',
-                    "[1, 2]",
-                    '{"section_mass_kg": [1, 2]}',
-                ]
-            )
-        )
-        expect = ["json"]
+        sidecar, phrase = data.draw(st.sampled_from(sorted(BAD_SIDECARS.items())))
+        expect = [phrase]
     else:
         raise AssertionError(kind)
     return "\n".join(lines) + ("\n" if lines else ""), sidecar, expect
+
+
+# Sidecar texts and the phrase each error must contain.
+BAD_SIDECARS = {
+    "{not json": "not valid JSON",
+    '{"n_sections": "three"}': "n_sections must be a positive integer, got 'three'",
+    '{"section_mass_kg": [1, -1, 1]}': "section_mass_kg must be positive",
+    '{"gravity_m_s2": "g"}': "gravity_m_s2 must be a number",
+    "[1, 2]": "expected an object of metadata keys, got list",
+    '{"section_mass_kg": [1, 2]}': f"section_mass_kg has shape (2,), expected ({N},)",
+}
 
 
 KINDS = [
@@ -204,17 +207,36 @@ KINDS = [
 @given(kind=st.sampled_from(KINDS), data=st.data())
 def test_malformed_logs_raise_log_error_and_leave_files_untouched(tmp_path, kind, data):
     text, sidecar, expect = corrupt(kind, data)
-    log_path = tmp_path / f"{kind}.csv"
-    side_path = tmp_path / f"{kind}.json"
+    # Neutral file names, and the paths cut out of the message: the phrase must come from
+    # the check itself, not from a word that happens to be in a file or folder name.
+    log_path = tmp_path / "log.csv"
+    side_path = tmp_path / "log.json"
     log_path.write_text(text)
     side_path.write_text(sidecar if isinstance(sidecar, str) else json.dumps(sidecar))
     before = (log_path.read_bytes(), side_path.read_bytes())
     with pytest.raises(LogError) as info:
         load_log(log_path)
     message = str(info.value)
-    where = side_path.name if kind == "bad_sidecar" else log_path.name
-    assert where in message, message
-    if kind != "bad_sidecar":
-        for word in expect:
-            assert word.lower() in message.lower(), (kind, message)
+    named = side_path if kind == "bad_sidecar" else log_path
+    assert message.startswith(f"{named}: "), message
+    rest = message.replace(str(side_path), "<sidecar>").replace(str(log_path), "<log>")
+    for phrase in expect:
+        assert phrase in rest, (kind, phrase, message)
     assert (log_path.read_bytes(), side_path.read_bytes()) == before
+
+
+@pytest.mark.parametrize("suffix", [".csv", ".npz"])
+def test_constant_time_stamps_are_refused_naming_the_time_column_and_sample(tmp_path, suffix):
+    """A time column that never advances would give dt = 0: refused at its first sample."""
+    t, q, tau = sample_arrays()
+    t = np.full_like(t, 0.5)
+    path = tmp_path / f"log{suffix}"
+    if suffix == ".csv":
+        write_log(path, t, q, tau)
+    else:
+        np.savez(path, t=t, q=q, tau=tau)
+    with pytest.raises(LogError) as info:
+        load_log(path)
+    message = str(info.value)
+    assert message.startswith(f"{path}: time is repeated at sample 1 (t = "), message
+    assert message.endswith("): times must increase strictly"), message
