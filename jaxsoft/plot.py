@@ -17,7 +17,12 @@ from jaxsoft.io import write_atomic
 FIGSIZE, DPI = (5.0, 3.0), 90
 
 
-def _pyplot():
+# -- the one matplotlib set-up every figure of jaxsoft goes through -------------------------
+
+
+def pyplot():
+    """`matplotlib.pyplot` on the non-interactive Agg backend, imported on first use (so
+    that importing jaxsoft does not import matplotlib)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -26,19 +31,31 @@ def _pyplot():
     return plt
 
 
-def save_figure(fig, path, force=False):
-    """Write `fig` as PNG to `path` atomically (`FileExistsError` unless `force`), close it."""
+def subplots(*args, **kwargs):
+    """A new figure and its axes: `pyplot().subplots(*args, **kwargs)`."""
+    return pyplot().subplots(*args, **kwargs)
+
+
+def png_bytes(fig, dpi=DPI):
+    """`fig` rendered as PNG at `dpi` dots per inch; closes the figure."""
     buffer = _bytes_io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=DPI)
-    _pyplot().close(fig)
-    write_atomic(path, buffer.getvalue(), force=force)
+    fig.savefig(buffer, format="png", dpi=dpi)
+    pyplot().close(fig)
+    return buffer.getvalue()
+
+
+def save_figure(fig, path, force=False, dpi=DPI):
+    """Write `fig` as PNG to `path` atomically (`FileExistsError` unless `force`), close it."""
+    write_atomic(path, png_bytes(fig, dpi), force=force)
     return Path(path)
+
+
+# -- figures of a simulated trajectory --------------------------------------------------------
 
 
 def time_series(t, values, labels, ylabel, title, scale=1.0):
     """One line per column of `values` `(T, K)` against `t` `(T,)` s; returns the figure."""
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=FIGSIZE, layout="constrained")
+    fig, ax = subplots(figsize=FIGSIZE, layout="constrained")
     for column, label in zip(np.asarray(values).T, labels):
         ax.plot(t, scale * column, label=label, lw=1.2)
     ax.set(xlabel="t [s]", ylabel=ylabel, title=title)
@@ -53,7 +70,7 @@ def backbone_shapes(model, t, q, n_shapes=6, n_points=240):
     import jax
     import jax.numpy as jnp
 
-    plt = _pyplot()
+    plt = pyplot()
     finite = np.flatnonzero(np.all(np.isfinite(np.asarray(q)), axis=1))
     picks = finite[np.linspace(0, len(finite) - 1, min(n_shapes, len(finite))).round().astype(int)]
     # Sample each section on its own (Paper2007's backbone jumps at section boundaries)
@@ -69,7 +86,7 @@ def backbone_shapes(model, t, q, n_shapes=6, n_points=240):
         return jnp.concatenate([xz, jnp.full((n, 1, 2), jnp.nan, xz.dtype)], axis=1).reshape(-1, 2)
 
     points = np.asarray(jax.vmap(curve)(jnp.asarray(q)[picks]))
-    fig, ax = plt.subplots(figsize=(5.0, 4.0), layout="constrained")
+    fig, ax = subplots(figsize=(5.0, 4.0), layout="constrained")
     colors = plt.cm.viridis(np.linspace(0, 1, len(picks)))
     for xz, index, color in zip(points, picks, colors):
         ax.plot(xz[:, 0], xz[:, 1], color=color, label=f"t = {float(t[index]):.3g} s")

@@ -2,18 +2,11 @@
 
 from __future__ import annotations
 
-import io
-
 import numpy as np
 
+from jaxsoft.plot import png_bytes, subplots
 
-def _png(fig):
-    import matplotlib.pyplot as plt
-
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    return buffer.getvalue()
+DPI = 110
 
 
 def channel_names(n_sections):
@@ -23,14 +16,7 @@ def channel_names(n_sections):
 
 
 def _figure(n_joints):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt.subplots(
-        n_joints // 2, 2, figsize=(11, 2.2 * (n_joints // 2) + 0.8), sharex=True, squeeze=False
-    )
+    return subplots(n_joints // 2, 2, figsize=(11, 2.2 * (n_joints // 2) + 0.8), sharex=True, squeeze=False)
 
 
 def trajectories_png(t, measured, simulated, title):
@@ -48,7 +34,7 @@ def trajectories_png(t, measured, simulated, title):
         ax.set_xlabel("t [s]")
     fig.suptitle(title)
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig, DPI)
 
 
 def residuals_png(t, residual, noise_std, title):
@@ -65,20 +51,15 @@ def residuals_png(t, residual, noise_std, title):
         ax.set_xlabel("t [s]")
     fig.suptitle(title)
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig, DPI)
 
 
 def loss_png(history):
     """Cost per Levenberg-Marquardt iteration (log scale): PNG bytes."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.5))
+    fig, ax = subplots(figsize=(5, 3.5))
     ax.semilogy(np.arange(len(history)), history, "o-")
     ax.set_xlabel("iteration")
     ax.set_ylabel("weighted sum of squares")
     ax.set_title("output-error loss")
     fig.tight_layout()
-    return _png(fig)
+    return png_bytes(fig, DPI)

@@ -3,14 +3,14 @@ histograms of end-of-run quantities."""
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
-from jaxsoft.io import write_atomic
+from jaxsoft.plot import pyplot, save_figure, subplots
 
 _DISPLAY_BINS = 40
+_DPI = 110
 _UNITS = {"d": "m", "kappa": "1/m", "tip": "m"}
 
 
@@ -36,12 +36,6 @@ def _coarse(edges, counts, n_display):
     )
 
 
-def _save(fig, path, force):
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    write_atomic(path, buffer.getvalue(), force=force)
-
-
 def envelopes(result, ax_grid):
     """Quantile bands, median and mean of every channel over time, one axis each."""
     t = result.t
@@ -63,16 +57,11 @@ def envelopes(result, ax_grid):
 def write_plots(result, out, histograms=None, force=False):
     """Write `envelopes.png`, `tip_path.png` and `final_histograms.png` under `out`;
     `histograms`: channel names for the end-of-run histograms (default: the tip)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out = Path(out)
     n_channels = len(result.channels)
     n = (n_channels - 2) // 2
     columns = max(n, 2)
-    fig, axes = plt.subplots(3, columns, figsize=(3.2 * columns, 7.5), sharex=True, squeeze=False)
+    fig, axes = subplots(3, columns, figsize=(3.2 * columns, 7.5), sharex=True, squeeze=False)
     grid = list(axes[0][:n]) + list(axes[1][:n]) + list(axes[2][:2])
     for ax in list(axes[0][n:]) + list(axes[1][n:]) + list(axes[2][2:]):
         ax.set_visible(False)
@@ -81,11 +70,9 @@ def write_plots(result, out, histograms=None, force=False):
         ax.set_xlabel("t (s)")
     fig.suptitle(f"{result.n_ok} of {result.n_samples} rollouts ok", fontsize=10)
     fig.tight_layout()
-    paths = [out / "envelopes.png"]
-    _save(fig, paths[-1], force)
-    plt.close(fig)
+    paths = [save_figure(fig, out / "envelopes.png", force, _DPI)]
 
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, ax = subplots(figsize=(5.5, 4.5))
     x, z = result.channels.index("tip_x"), result.channels.index("tip_z")
     for k, (lo, hi) in enumerate(_bands(result)):
         for level, style in ((lo, "-"), (hi, "--")):
@@ -95,7 +82,7 @@ def write_plots(result, out, histograms=None, force=False):
         bands = _bands(result)
         if bands:
             lo, hi = bands[0]
-            ax.add_patch(plt.Rectangle(
+            ax.add_patch(pyplot().Rectangle(
                 (result.quantile(lo)[i, x], result.quantile(lo)[i, z]),
                 result.quantile(hi)[i, x] - result.quantile(lo)[i, x], result.quantile(hi)[i, z] - result.quantile(lo)[i, z],
                 fill=False, color="C1", lw=0.8,
@@ -112,15 +99,13 @@ def write_plots(result, out, histograms=None, force=False):
     ax.set_title("tip path (boxes: outer quantile band at 5 instants)", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    paths.append(out / "tip_path.png")
-    _save(fig, paths[-1], force)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "tip_path.png", force, _DPI))
 
     names = list(histograms or ("tip_x", "tip_z"))
     unknown = [name for name in names if name not in result.channels]
     if unknown:
         raise ValueError(f"histograms: unknown channels {unknown} (choose from {list(result.channels)})")
-    fig, axes = plt.subplots(1, len(names), figsize=(3.4 * len(names), 3.2), squeeze=False)
+    fig, axes = subplots(1, len(names), figsize=(3.4 * len(names), 3.2), squeeze=False)
     for ax, name in zip(axes[0], names):
         c = result.channels.index(name)
         edges, counts = _coarse(result.final_edges[c], result.final_counts[c], _DISPLAY_BINS)
@@ -128,7 +113,5 @@ def write_plots(result, out, histograms=None, force=False):
         ax.set_xlabel(f"{name} at t = {result.t[-1]:g} s ({_unit(name)})")
     axes[0][0].set_ylabel("rollouts")
     fig.tight_layout()
-    paths.append(out / "final_histograms.png")
-    _save(fig, paths[-1], force)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "final_histograms.png", force, _DPI))
     return paths
