@@ -1,0 +1,201 @@
+"""Mutation testing with cosmic-ray: the kill rate per module (issue 15), outside CI.
+
+    nice -n 15 python benchmarks/mutation.py [--sample F] [--work DIR] [module ...]
+
+For each module of `benchmarks/mutation.toml` (default: all, in its order), a scratch copy
+of the work tree is mutated one change at a time and the module's tests run on each mutant
+(in a fresh process, so no compiled function survives from one mutant to the next).
+`--sample F` runs a random fraction F of the mutants (fixed seed), for a quick estimate.
+An interrupted run resumes from the session in `--work`.
+
+Writes `benchmarks/results/mutation.json`: per module the counts (killed, survived, timed
+out, incompetent, judged equivalent), the kill rate `killed / (run - incompetent -
+equivalent)`, and every survivor with its diff. Needs `pip install cosmic-ray`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import random
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from importlib.metadata import version
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "benchmarks" / "mutation.toml"
+RESULTS = ROOT / "benchmarks" / "results" / "mutation.json"
+PYTEST = f"{sys.executable} -m pytest -x -q -n 0 -p no:cacheprovider"
+
+
+def scratch_copy(work):
+    """Copy the tracked and untracked-but-not-ignored files of the work tree to `work/tree`."""
+    tree = work / "tree"
+    listed = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT, check=True, capture_output=True
+    ).stdout.decode()
+    for name in filter(None, listed.split("\0")):
+        source, target = ROOT / name, tree / name
+        if source.is_file():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, target)
+    return tree
+
+
+def cosmic_ray_config(path, module, tests, timeout, exclude):
+    lines = [
+        "[cosmic-ray]",
+        f"module-path = {json.dumps(module)}",
+        f"timeout = {float(timeout)}",
+        "excluded-modules = []",
+        f"test-command = {json.dumps(f'{PYTEST} {tests}')}",
+        "[cosmic-ray.distributor]",
+        'name = "local"',
+        "[cosmic-ray.filters.operators-filter]",
+        f"exclude-operators = {json.dumps(exclude)}",
+    ]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def run(args, cwd, env):
+    subprocess.run(args, cwd=cwd, env=env, check=True, stdout=subprocess.DEVNULL)
+
+
+def sample_out(session, fraction, seed=0):
+    """Mark all but a random `fraction` of the pending mutants as skipped."""
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+
+    rng = random.Random(seed)
+    with use_db(session, WorkDB.Mode.open) as db:
+        for item in sorted(db.pending_work_items, key=lambda item: item.job_id):
+            if rng.random() >= fraction:
+                db.set_result(
+                    item.job_id, WorkResult(output="sampled out", worker_outcome=WorkerOutcome.SKIPPED)
+                )
+
+
+def summarize(dump_lines, equivalent, module):
+    """Counts, kill rate and survivors from `cosmic-ray dump` output."""
+    known = {
+        (e["operator"], int(e["line"]), int(e["column"])): e["why"]
+        for e in equivalent
+        if e["module"] == module
+    }
+    counts = dict.fromkeys(
+        ("mutants", "run", "killed", "timed_out", "survived", "incompetent", "equivalent"), 0
+    )
+    counts |= {"filtered": 0, "sampled_out": 0, "pending": 0}
+    survivors = []
+    for line in dump_lines:
+        item, result = json.loads(line)
+        counts["mutants"] += 1
+        mutation = item["mutations"][0]
+        if result is None:
+            counts["pending"] += 1
+            continue
+        if result["worker_outcome"] == "skipped":
+            counts["sampled_out" if result.get("output") == "sampled out" else "filtered"] += 1
+            continue
+        counts["run"] += 1
+        outcome = result["test_outcome"]
+        if result["worker_outcome"] != "normal" or outcome == "incompetent":
+            counts["incompetent"] += 1
+        elif outcome == "killed":
+            counts["killed"] += 1
+            counts["timed_out"] += result.get("output") == "timeout"
+        else:
+            where = (mutation["operator_name"], *mutation["start_pos"])
+            why = known.get(where)
+            counts["equivalent" if why else "survived"] += 1
+            survivors.append(
+                {
+                    "operator": where[0],
+                    "line": where[1],
+                    "column": where[2],
+                    "equivalent": why,
+                    "diff": "\n".join(
+                        d for d in (result.get("diff") or "").splitlines() if re.match(r"^[-+][^-+]", d)
+                    ),
+                }
+            )
+    scored = counts["killed"] + counts["survived"]
+    counts["kill_rate"] = round(counts["killed"] / scored, 4) if scored else None
+    return counts, sorted(survivors, key=lambda s: (s["line"], s["column"], s["operator"]))
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("modules", nargs="*", help="module paths (default: all in mutation.toml)")
+    parser.add_argument("--sample", type=float, default=1.0, help="fraction of the mutants to run")
+    parser.add_argument("--work", type=Path, default=Path("/tmp/jaxsoft-mutation"), help="scratch folder")
+    parser.add_argument("--fresh", action="store_true", help="start over instead of resuming")
+    args = parser.parse_args()
+    config = tomllib.loads(CONFIG.read_text())
+    modules = args.modules or list(config["modules"])
+    unknown = [m for m in modules if m not in config["modules"]]
+    if unknown:
+        parser.error(f"not in {CONFIG.name}: {unknown} (choose from {list(config['modules'])})")
+    if args.fresh and args.work.exists():
+        shutil.rmtree(args.work)
+    args.work.mkdir(parents=True, exist_ok=True)
+    tree = args.work / "tree"
+    env = dict(os.environ, PYTHONPATH=str(tree), JAX_PLATFORMS="cpu")
+    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {"modules": {}}
+    for module in modules:
+        tests = config["modules"][module]["tests"]
+        name = module.replace("/", ".").removesuffix(".py")
+        cfg, session = args.work / f"{name}.toml", args.work / f"{name}.sqlite"
+        cosmic_ray_config(cfg, module, tests, config["run"]["timeout"], config["run"]["exclude-operators"])
+        start = time.perf_counter()
+        scratch_copy(args.work)  # fresh for each module: new tests, and no mutant left behind by a kill
+        baseline = subprocess.run(
+            [*shlex.split(PYTEST), *shlex.split(tests)], check=False, cwd=tree, env=env, capture_output=True
+        )
+        if baseline.returncode != 0:
+            sys.exit(f"{module}: the tests fail on the unmutated code:\n{baseline.stdout.decode()[-3000:]}")
+        if not session.exists():
+            run(["cosmic-ray", "init", str(cfg), str(session)], tree, env)
+            run(["cr-filter-operators", str(session), str(cfg)], tree, env)
+            if args.sample < 1.0:
+                sample_out(session, args.sample)
+        print(f"{module}: running mutants ({tests})", flush=True)
+        run(["cosmic-ray", "exec", str(cfg), str(session)], tree, env)
+        dump = subprocess.run(
+            ["cosmic-ray", "dump", str(session)],
+            cwd=tree,
+            env=env,
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.splitlines()
+        counts, survivors = summarize(dump, config.get("equivalent", []), module)
+        results["modules"][module] = {
+            **counts,
+            "sample": args.sample,
+            "tests": tests,
+            "command": "nice -n 15 python benchmarks/mutation.py " + " ".join(sys.argv[1:]),
+            "wall_s": round(time.perf_counter() - start, 1),
+            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            "survivors": survivors,
+        }
+        print(f"{module}: {json.dumps(counts)}", flush=True)
+        results |= {
+            "tool": f"cosmic-ray {version('cosmic-ray')}",
+            "machine": f"{platform.node()} {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+            "exclude_operators": config["run"]["exclude-operators"],
+        }
+        RESULTS.write_text(json.dumps(results, indent=2) + "\n")  # after each module: partial runs count
+
+
+if __name__ == "__main__":
+    main()
