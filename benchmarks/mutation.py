@@ -6,7 +6,8 @@ For each module of `benchmarks/mutation.toml` (default: all, in its order), a sc
 of the work tree is mutated one change at a time and the module's tests run on each mutant
 (in a fresh process, so no compiled function survives from one mutant to the next).
 `--sample F` runs a random fraction F of the mutants (fixed seed), for a quick estimate.
-An interrupted run resumes from the session in `--work`.
+An interrupted run resumes from the session in `--work`; `--rerun-survivors` runs that
+session's survivors again (after new tests), keeping the other results.
 
 Writes `benchmarks/results/mutation.json`: per module the counts (killed, survived, timed
 out, incompetent, judged equivalent), the kill rate `killed / (run - incompetent -
@@ -24,6 +25,7 @@ import random
 import re
 import shlex
 import shutil
+import sqlite3
 import subprocess
 import sys
 import time
@@ -139,6 +141,7 @@ def main():
     parser.add_argument("--sample", type=float, default=1.0, help="fraction of the mutants to run")
     parser.add_argument("--work", type=Path, default=Path("/tmp/jaxsoft-mutation"), help="scratch folder")
     parser.add_argument("--fresh", action="store_true", help="start over instead of resuming")
+    parser.add_argument("--rerun-survivors", action="store_true", help="run the session's survivors again")
     args = parser.parse_args()
     config = tomllib.loads(CONFIG.read_text())
     modules = args.modules or list(config["modules"])
@@ -168,6 +171,9 @@ def main():
             run(["cr-filter-operators", str(session), str(cfg)], tree, env)
             if args.sample < 1.0:
                 sample_out(session, args.sample)
+        elif args.rerun_survivors:
+            with sqlite3.connect(session) as db:
+                db.execute("DELETE FROM work_results WHERE test_outcome = 'SURVIVED'")
         print(f"{module}: running mutants ({tests})", flush=True)
         run(["cosmic-ray", "exec", str(cfg), str(session)], tree, env)
         dump = subprocess.run(

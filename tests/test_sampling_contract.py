@@ -6,14 +6,16 @@ passes without. Fast, so that the mutation run (`benchmarks/mutation.py`) can ru
 every mutant.
 """
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jaxsoft import Params
-from jaxsoft.mc import LogNormal, Normal, PerSample, Uniform
-from jaxsoft.mc.sampling import draw_sample, normalize_inputs, normalize_param_dists
+from jaxsoft.mc import Fixed, LogNormal, Normal, PerSample, Posterior, Uniform
+from jaxsoft.mc.sampling import distribution, draw_sample, normalize_inputs, normalize_param_dists
 
 # -- sampling: sample i is drawn from fold_in(key(seed), i), each quantity with a fixed tag --
 
@@ -61,3 +63,163 @@ def test_sample_i_is_the_documented_draw(index):
         qd, jnp.array([0.2, 0.3]) * jnp.exp(0.5 * jax.random.normal(tag("qd0"), (2,), f64))
     )
     np.testing.assert_array_equal(inputs, jax.random.key_data(tag("inputs")))
+
+
+# -- distributions, posteriors and their validation -------------------------------------------
+
+
+def test_fixed_and_normal_default_to_the_base_value():
+    key, base = jax.random.key(0), jnp.array([0.2, 0.4])
+    np.testing.assert_array_equal(Fixed().sample(key, base, jnp.float64), base)
+    np.testing.assert_array_equal(Fixed(value=3.0).sample(key, base, jnp.float64), [3.0, 3.0])
+    np.testing.assert_array_equal(
+        Normal(std=0.0).sample(key, base, jnp.float64), base
+    )  # mean from the base, no spread
+    np.testing.assert_array_equal(
+        Normal(std=0.5, mean=1.0).sample(key, base, jnp.float64),
+        1.0 + 0.5 * jax.random.normal(key, (2,), jnp.float64),
+    )
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        ({"dist": "gamma"}, "'dist' must be one of ['fixed', 'lognormal', 'normal', 'uniform'], got 'gamma'"),
+        ({"sigma": 0.1}, "'dist' must be one of"),
+        ({"dist": "lognormal", "spread": 0.1}, "distribution 'lognormal': "),
+    ],
+)
+def test_distribution_specs_are_checked(spec, message):
+    with pytest.raises(ValueError) as info:
+        distribution(spec)
+    assert message in str(info.value)
+
+
+def test_distribution_spec_builds_the_named_distribution():
+    assert distribution({"dist": "uniform", "low": 1.0, "high": 2.0}) == Uniform(low=1.0, high=2.0)
+    assert distribution({"dist": "fixed"}) == Fixed()
+
+
+def test_param_dists_are_checked_and_listed_posterior_first():
+    posterior = Posterior((("kb", 0),), np.zeros(1), np.eye(1))
+    listed = normalize_param_dists([{"ke": {"dist": "normal", "std": 1.0}}, posterior])
+    assert listed == [("ke", "ke", Normal(std=1.0)), ("posterior", None, posterior)]
+    assert normalize_param_dists(None) == []
+    with pytest.raises(ValueError, match=r"\['kb'\] given more than once"):
+        normalize_param_dists([posterior, {"kb": Normal(std=1.0)}])
+    with pytest.raises(ValueError, match="unknown parameter 'stiffness'"):
+        normalize_param_dists({"stiffness": Normal(std=1.0)})
+    with pytest.raises(ValueError, match="expected a dict, a Posterior or a list of them, got str"):
+        normalize_param_dists("kb")
+
+
+def test_inputs_forms():
+    """A four-argument callable gets the sample's params; anything else is passed as is."""
+    params = MC_PARAMS
+    four = normalize_inputs(lambda t, q, qd, p: p.kb * t)(None, params)
+    assert float(four(2.0, None, None)[0]) == pytest.approx(0.1)
+    three = lambda t, q, qd: t
+    assert normalize_inputs(three)(None, params) is three
+    table = np.ones((3, 2))
+    assert normalize_inputs(table)(None, params) is table
+    assert normalize_inputs(PerSample(_inputs_key))(jax.random.key(1), params).shape == (2,)
+
+
+@pytest.mark.parametrize(
+    "estimate, covariance, message",
+    [
+        (np.zeros(2), np.eye(2), r"estimate of shape \(1,\) and a covariance of shape \(1, 1\)"),
+        (np.zeros(1), np.eye(2), r"estimate of shape \(1,\) and a covariance of shape \(1, 1\)"),
+    ],
+)
+def test_posterior_shapes_are_checked(estimate, covariance, message):
+    with pytest.raises(ValueError, match=message):
+        Posterior((("kb", 0),), estimate, covariance)
+
+
+def test_posterior_covariance_must_be_symmetric_positive_semidefinite():
+    entries = (("kb", 0), ("ke", 0))
+    with pytest.raises(ValueError, match="finite and symmetric"):
+        Posterior(entries, np.zeros(2), np.array([[1.0, 0.5], [0.4, 1.0]]))
+    with pytest.raises(ValueError, match="finite and symmetric"):
+        Posterior(entries, np.zeros(2), np.array([[1.0, np.nan], [np.nan, 1.0]]))
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        Posterior(entries, np.zeros(2), np.array([[1.0, 2.0], [2.0, 1.0]]))
+    Posterior(entries, np.zeros(2), np.array([[1.0, 1.0], [1.0, 1.0]]))  # singular is fine
+
+
+def test_posterior_draw_is_exp_of_estimate_plus_cholesky_times_normal():
+    covariance = np.array([[0.04, 0.012], [0.012, 0.01]])
+    posterior = Posterior((("kb", 0), ("damping", 1)), np.log([0.05, 0.2]), covariance)
+    key = jax.random.key(4)
+    out = posterior.sample(key, MC_PARAMS, jnp.float64)
+    assert set(out) == {"kb", "damping"}  # no fitted params: only the free fields
+    chol = np.linalg.cholesky(covariance + 1e-14 * np.trace(covariance) / 2 * np.eye(2))
+    z = np.log([0.05, 0.2]) + chol @ np.asarray(jax.random.normal(key, (2,), jnp.float64))
+    np.testing.assert_allclose(out["kb"], [np.exp(z[0])], rtol=1e-12)
+    np.testing.assert_allclose(out["damping"], [0.1, np.exp(z[1])], rtol=1e-12)
+
+
+def write_posterior(tmp_path, data):
+    path = tmp_path / "params.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+FITTED = {"mass": [0.1], "kb": [0.05], "ke": [50.0], "rest_length": [0.3], "damping": [0.0, 0.0]}
+
+
+def test_posterior_file_labels_expand_and_the_estimate_comes_from_the_fields(tmp_path):
+    fitted = FITTED | {"damping": [0.5, 0.25]}
+    path = write_posterior(
+        tmp_path, fitted | {"free": ["damping", "ke[1]"], "covariance_log": np.eye(3).tolist()}
+    )
+    posterior = Posterior.load(path, n_sections=1)
+    assert posterior.entries == (("damping", 0), ("damping", 1), ("ke", 0))
+    np.testing.assert_allclose(posterior.estimate_log, np.log([0.5, 0.25, 50.0]))
+    np.testing.assert_array_equal(posterior.params.kb, [0.05])
+    out = posterior.sample(jax.random.key(0), MC_PARAMS, jnp.float64)
+    assert set(out) == {"mass", "kb", "ke", "rest_length", "damping", "gravity"}
+    np.testing.assert_array_equal(out["rest_length"], [0.3])  # from the file, not the run's base
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"free": ["kb"]}, "not a fitted covariance file (needs 'free' and 'covariance_log')"),
+        ({"free": ["kb[x]"], "covariance_log": [[1.0]]}, "free entry 'kb[x]' is not 'field' or 'field[i]'"),
+        ({"free": ["gravity"], "covariance_log": [[1.0]]}, "free entry 'gravity' is not"),
+        ({"free": ["stiffness"], "covariance_log": [[1.0]]}, "free entry 'stiffness' is not"),
+        ({"free": ["kb[0]"], "covariance_log": [[1.0]]}, "free entry 'kb[0]' is out of range for 1 sections"),
+        ({"free": ["damping[3]"], "covariance_log": [[1.0]]}, "free entry 'damping[3]' is out of range"),
+        ({"free": ["kb"], "covariance_log": [[1.0]]}, "needs 'estimate_log' or the fitted Params fields"),
+    ],
+)
+def test_bad_posterior_files_name_the_problem(tmp_path, data, message):
+    path = write_posterior(tmp_path, data)
+    with pytest.raises(ValueError) as info:
+        Posterior.load(path, n_sections=1)
+    assert str(info.value).startswith(f"{path}: ")
+    assert message in str(info.value)
+
+
+def test_posterior_file_damping_index_runs_over_both_joints(tmp_path):
+    path = write_posterior(
+        tmp_path, {"free": ["damping[2]"], "estimate_log": [0.0], "covariance_log": [[1.0]]}
+    )
+    posterior = Posterior.load(path, n_sections=1)
+    assert posterior.entries == (("damping", 1),) and posterior.params is None
+
+
+def test_posterior_is_applied_before_the_other_distributions():
+    """A posterior with fitted params sets every field; a distribution on another field then
+    draws around the posterior's value, not the run's base."""
+    fitted = MC_PARAMS.replace(ke=80.0)
+    posterior = Posterior((("kb", 0),), np.log([0.07]), np.zeros((1, 1)), params=fitted)
+    dists = normalize_param_dists([{"ke": LogNormal(sigma=0.0)}, posterior])
+    params = draw_sample(
+        jax.random.key(0), 0, MC_PARAMS, dists, jnp.zeros(2), jnp.zeros(2), None, None,
+        normalize_inputs(None), jnp.float64,
+    )[0]  # fmt: skip
+    np.testing.assert_allclose(params.ke, [80.0], rtol=1e-12)
+    np.testing.assert_allclose(params.kb, [0.07], rtol=1e-6)
