@@ -96,3 +96,81 @@ def test_equation_error_warns_when_the_data_do_not_determine_a_field():
     )
     np.testing.assert_array_equal(params.kb, [0.5])
     np.testing.assert_allclose(params.ke, TRUE.ke, rtol=1e-4)
+
+
+def info_field(info, name):
+    """A field of the initializer's `info` (one place to adapt if it becomes a dataclass)."""
+    return info[name] if isinstance(info, dict) else getattr(info, name)
+
+
+def test_equation_error_uses_logged_rates_and_reports_its_system(exact):
+    """With `qd` in the log, the rates come from it (qdd from its derivative); `info`
+    gives the rows used, the unknowns, the rank and a finite condition number."""
+    t, w = exact.t, 2 * np.pi * 0.4
+    base = TRUE.replace(kb=0.5, ke=100.0)
+    params, info = equation_error.initialize(MODEL, [exact], free_set(("kb", "ke")), base)
+    half = equation_error.smoothing_window(exact.dt, 0.05) // 2
+    assert info_field(info, "rows") == t.size - 2 * half
+    assert info_field(info, "n_unknowns") == 2 and info_field(info, "rank") == 2
+    assert 1.0 <= info_field(info, "condition") < 1e6
+    wrong_rates = Log(
+        t=t, q=exact.q, tau=exact.tau, qd=np.sin(w * t)[:, None] * [1.0, 1.0], meta={}, source="x"
+    )
+    biased, _ = equation_error.initialize(MODEL, [wrong_rates], free_set(("kb", "ke")), base)
+    assert not np.allclose(biased.ke, params.ke, rtol=0.01)  # the logged rates were used
+
+
+def test_equation_error_strides_long_logs_to_max_rows(exact):
+    long = Log(
+        t=np.arange(3 * exact.t.size) * exact.dt,
+        q=np.tile(exact.q, (3, 1)),
+        tau=np.tile(exact.tau, (3, 1)),
+        qd=None,
+        meta={},
+        source="long",
+    )
+    _, info = equation_error.initialize(MODEL, [long, exact], free_set(("ke",)), TRUE)
+    half = equation_error.smoothing_window(exact.dt, 0.05) // 2
+    rows = np.arange(half, long.t.size - half)
+    expected = rows[:: int(np.ceil(rows.size / equation_error.MAX_ROWS))].size + exact.t.size - 2 * half
+    assert info_field(info, "rows") == expected
+
+
+def test_smoothing_window_is_odd_and_at_least_seven():
+    assert equation_error.smoothing_window(0.005, 0.05) == 11
+    assert equation_error.smoothing_window(0.02, 0.05) == 7
+    assert equation_error.smoothing_window(0.001, 0.05) == 51
+    assert equation_error.smoothing_window(0.001, 0.0) == 7
+
+
+@pytest.mark.parametrize("n_samples", [9, 10, 200])
+def test_smoothed_states_are_exact_on_a_cubic_including_the_ends(n_samples):
+    """Local polynomials of degree 4 reproduce a cubic and its derivatives at every sample,
+    the first and last half-window too, and short logs shrink the window."""
+    dt = 0.001
+    t = np.arange(n_samples) * dt
+    coef = np.array([[0.3, 2.0, -40.0, 900.0], [1.0, -3.0, 50.0, -700.0]])  # per channel, rising powers
+    q = sum(c[None, :] * t[:, None] ** k for k, c in enumerate(coef.T))
+    qd = sum(k * c[None, :] * t[:, None] ** (k - 1) for k, c in enumerate(coef.T) if k >= 1)
+    qdd = sum(k * (k - 1) * c[None, :] * t[:, None] ** (k - 2) for k, c in enumerate(coef.T) if k >= 2)
+    smooth, rate, accel = equation_error.smoothed_states(q, dt)
+    np.testing.assert_allclose(smooth, q, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rate, qd, rtol=0, atol=1e-6 * np.abs(qd).max())
+    np.testing.assert_allclose(accel, qdd, rtol=0, atol=1e-5 * np.abs(qdd).max())
+
+
+def test_savgol_refuses_a_bad_window():
+    x = np.zeros((20, 2))
+    for window in (8, 5, 21):  # even; not above the order; longer than the data
+        with pytest.raises(ValueError, match=f"need an odd window > order 5 and <= 20 samples, got {window}"):
+            equation_error.savgol(x, window, 5)
+
+
+def test_estimate_noise_recovers_white_noise_on_a_smooth_signal():
+    """The residual of a projection smoother keeps `1 - c_0` of white noise's variance; the
+    estimate divides it back out. A quartic signal leaves no residual of its own."""
+    dt, sigma = 0.001, np.array([2e-4, 5e-3])
+    t = np.arange(20000) * dt
+    signal = np.stack([0.3 + 0.01 * (t / t[-1]) ** 4, 1.0 - (t / t[-1]) ** 3], axis=1)
+    q = signal + sigma * np.random.default_rng(0).normal(size=signal.shape)
+    np.testing.assert_allclose(equation_error.estimate_noise(q, dt), sigma, rtol=0.03)
