@@ -6,6 +6,8 @@ passes without. Fast, so that the mutation run (`benchmarks/mutation.py`) can ru
 every mutant.
 """
 
+import re
+
 import numpy as np
 import pytest
 
@@ -85,10 +87,26 @@ def test_identifiability_warning_gives_the_scaled_eigenvalue():
     """Scaled information `[[1, r, 0], [r, 1, 0], [0, 0, 1]]`: eigenvalues `1 - r`, 1, `1 + r`;
     the warning quotes `(1 - r) / (1 + r)`, relative to the largest."""
     r = 1.0 - 2e-9
-    H = np.array([[1.0, r, 0.0], [r, 1.0, 0.0], [0.0, 0.0, 1.0]]) * np.outer([2.0, 3.0, 4.0], [2.0, 3.0, 4.0])
-    stats = uncertainty.summarize(np.zeros(3), H, 10.0, 13, LABELS)
+    stats = uncertainty.summarize(np.zeros(3), block_information(2e-9), 10.0, 13, LABELS)
     assert len(stats["warnings"]) == 1, stats["warnings"]
     assert stats["warnings"][0].endswith(f"in log-space (scaled eigenvalue {(1 - r) / (1 + r):.1e})")
+
+
+def block_information(gap):
+    """Information whose scaled form is `[[1, r, 0], [r, 1, 0], [0, 0, 1]]`, `r = 1 - gap`:
+    eigenvalues `gap`, 1 and `2 - gap`."""
+    r = 1.0 - gap
+    return np.array([[1.0, r, 0.0], [r, 1.0, 0.0], [0.0, 0.0, 1.0]]) * np.outer(
+        [2.0, 3.0, 4.0], [2.0, 3.0, 4.0]
+    )
+
+
+@pytest.mark.parametrize("gap, weak", [(1.2e-8, True), (3e-8, False)])
+def test_identifiability_threshold_is_relative_to_the_largest_scaled_eigenvalue(gap, weak):
+    """Weak when the smallest scaled eigenvalue is below 1e-8 times the largest (here 2)."""
+    stats = uncertainty.summarize(np.zeros(3), block_information(gap), 10.0, 13, LABELS)
+    assert any(w.startswith("not identifiable") for w in stats["warnings"]) == weak, stats["warnings"]
+    assert any("nearly confounded" in w for w in stats["warnings"]) == (not weak), stats["warnings"]
 
 
 def test_identifiability_warning_names_the_four_largest_components_first():
@@ -129,3 +147,28 @@ def test_well_determined_parameters_raise_no_warning_at_the_threshold():
     assert stats["warnings"] == []
     over = uncertainty.summarize(np.zeros(3), np.diag([1.0 / 1.01**2, 4.0, 9.0]), 10.0, 13, LABELS)
     assert [w.split(":")[0] for w in over["warnings"]] == ["kb[1] is poorly determined"]
+
+
+def test_degrees_of_freedom_are_at_least_one():
+    H = np.eye(3)
+    assert uncertainty.summarize(np.zeros(3), H, 6.0, 5, LABELS)["dof"] == 2
+    for n_residuals in (4, 3, 1):
+        stats = uncertainty.summarize(np.zeros(3), H, 6.0, n_residuals, LABELS)
+        assert stats["dof"] == 1 and stats["residual_variance"] == 6.0
+
+
+def test_an_unknown_without_information_is_named_and_leaves_the_others_alone():
+    """A zero column (the data say nothing of rest_length): one warning naming it alone, and
+    the other two keep the closed-form covariance of the problem without it."""
+    J, y = linear_problem()
+    J[:, 2] = 0.0
+    x, cost = least_squares(J[:, :2], y)
+    theta = np.append(x, 0.0)
+    stats = uncertainty.summarize(theta, J.T @ J, cost, J.shape[0], LABELS)
+    identifiability = [w for w in stats["warnings"] if w.startswith("not identifiable")]
+    assert len(identifiability) == 1, stats["warnings"]
+    assert re.search(r"combination \([+-]rest_length\[1\]\) in", identifiability[0]), identifiability
+    expected = cost / (J.shape[0] - 3) * np.linalg.inv(J[:, :2].T @ J[:, :2])
+    np.testing.assert_allclose(stats["covariance_log"][:2, :2], expected, rtol=1e-9)
+    std = np.sqrt(np.diag(expected))
+    np.testing.assert_allclose(stats["correlation"][:2, :2], expected / np.outer(std, std), rtol=1e-9)
