@@ -92,19 +92,19 @@ def test_identifiability_warning_gives_the_scaled_eigenvalue():
     assert stats["warnings"][0].endswith(f"in log-space (scaled eigenvalue {(1 - r) / (1 + r):.1e})")
 
 
-def block_information(gap):
+def block_information(gap, scale=(2.0, 3.0, 4.0)):
     """Information whose scaled form is `[[1, r, 0], [r, 1, 0], [0, 0, 1]]`, `r = 1 - gap`:
-    eigenvalues `gap`, 1 and `2 - gap`."""
+    eigenvalues `gap`, 1 and `2 - gap`; `scale`: square roots of its diagonal."""
     r = 1.0 - gap
-    return np.array([[1.0, r, 0.0], [r, 1.0, 0.0], [0.0, 0.0, 1.0]]) * np.outer(
-        [2.0, 3.0, 4.0], [2.0, 3.0, 4.0]
-    )
+    return np.array([[1.0, r, 0.0], [r, 1.0, 0.0], [0.0, 0.0, 1.0]]) * np.outer(scale, scale)
 
 
+@pytest.mark.parametrize("scale", [(2.0, 3.0, 4.0), (2e-4, 3e-4, 4e2)])
 @pytest.mark.parametrize("gap, weak", [(1.2e-8, True), (3e-8, False)])
-def test_identifiability_threshold_is_relative_to_the_largest_scaled_eigenvalue(gap, weak):
-    """Weak when the smallest scaled eigenvalue is below 1e-8 times the largest (here 2)."""
-    stats = uncertainty.summarize(np.zeros(3), block_information(gap), 10.0, 13, LABELS)
+def test_identifiability_threshold_is_relative_to_the_largest_scaled_eigenvalue(gap, weak, scale):
+    """Weak when the smallest scaled eigenvalue is below 1e-8 times the largest (here 2),
+    whatever the units of the unknowns (the diagonal of the information)."""
+    stats = uncertainty.summarize(np.zeros(3), block_information(gap, scale), 10.0, 13, LABELS)
     assert any(w.startswith("not identifiable") for w in stats["warnings"]) == weak, stats["warnings"]
     assert any("nearly confounded" in w for w in stats["warnings"]) == (not weak), stats["warnings"]
 
@@ -147,6 +147,11 @@ def test_well_determined_parameters_raise_no_warning_at_the_threshold():
     assert stats["warnings"] == []
     over = uncertainty.summarize(np.zeros(3), np.diag([1.0 / 1.01**2, 4.0, 9.0]), 10.0, 13, LABELS)
     assert [w.split(":")[0] for w in over["warnings"]] == ["kb[1] is poorly determined"]
+    huge = uncertainty.summarize(np.zeros(3), np.diag([1e-6, 4.0, 9.0]), 10.0, 13, LABELS)
+    assert huge["warnings"] == [
+        f"kb[1] is poorly determined: its 95 % interval spans a factor {np.exp(700.0):.3g}"
+    ]
+    assert huge["ci95_high"][0] == np.inf and huge["ci95_low"][0] == 0.0
 
 
 def test_degrees_of_freedom_are_at_least_one():
