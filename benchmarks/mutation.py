@@ -153,7 +153,6 @@ def main():
     args.work.mkdir(parents=True, exist_ok=True)
     tree = args.work / "tree"
     env = dict(os.environ, PYTHONPATH=str(tree), JAX_PLATFORMS="cpu")
-    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {"modules": {}}
     for module in modules:
         tests = config["modules"][module]["tests"]
         name = module.replace("/", ".").removesuffix(".py")
@@ -185,6 +184,8 @@ def main():
             text=True,
         ).stdout.splitlines()
         counts, survivors = summarize(dump, config.get("equivalent", []), module)
+        # Read again just before writing: runs of other modules may have finished meanwhile.
+        results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {"modules": {}}
         results["modules"][module] = {
             **counts,
             "sample": args.sample,
