@@ -22,7 +22,6 @@ import json
 import os
 import platform
 import random
-import re
 import shlex
 import shutil
 import sqlite3
@@ -86,13 +85,16 @@ def sample_out(session, fraction, seed=0):
                 )
 
 
+def mutated_line(diff):
+    """The changed source line of a one-line mutant, stripped."""
+    added = [d[1:] for d in (diff or "").splitlines() if d.startswith("+") and not d.startswith("+++")]
+    return added[0].strip() if added else ""
+
+
 def summarize(dump_lines, equivalent, module):
-    """Counts, kill rate and survivors from `cosmic-ray dump` output."""
-    known = {
-        (e["operator"], int(e["line"]), int(e["column"])): e["why"]
-        for e in equivalent
-        if e["module"] == module
-    }
+    """Counts, kill rate and survivors from `cosmic-ray dump` output; a survivor whose
+    mutated line is listed in `equivalent` for `module` counts as equivalent."""
+    known = {e["mutant"].strip(): e["why"] for e in equivalent if e["module"] == module}
     counts = dict.fromkeys(
         ("mutants", "run", "killed", "timed_out", "survived", "incompetent", "equivalent"), 0
     )
@@ -116,23 +118,46 @@ def summarize(dump_lines, equivalent, module):
             counts["killed"] += 1
             counts["timed_out"] += result.get("output") == "timeout"
         else:
-            where = (mutation["operator_name"], *mutation["start_pos"])
-            why = known.get(where)
+            mutant = mutated_line(result.get("diff"))
+            why = known.get(mutant)
             counts["equivalent" if why else "survived"] += 1
             survivors.append(
                 {
-                    "operator": where[0],
-                    "line": where[1],
-                    "column": where[2],
+                    "operator": mutation["operator_name"],
+                    "line": mutation["start_pos"][0],
+                    "column": mutation["start_pos"][1],
+                    "mutant": mutant,
                     "equivalent": why,
-                    "diff": "\n".join(
-                        d for d in (result.get("diff") or "").splitlines() if re.match(r"^[-+][^-+]", d)
-                    ),
                 }
             )
     scored = counts["killed"] + counts["survived"]
     counts["kill_rate"] = round(counts["killed"] / scored, 4) if scored else None
     return counts, sorted(survivors, key=lambda s: (s["line"], s["column"], s["operator"]))
+
+
+def run_module(module, tests, config, args, env):
+    """Mutate `module` in the scratch tree and run `tests` on each mutant (resuming a session)."""
+    tree = args.work / "tree"
+    name = module.replace("/", ".").removesuffix(".py")
+    cfg, session = args.work / f"{name}.toml", args.work / f"{name}.sqlite"
+    cosmic_ray_config(cfg, module, tests, config["run"]["timeout"], config["run"]["exclude-operators"])
+    scratch_copy(args.work)  # fresh for each module: new tests, and no mutant left behind by a kill
+    baseline = subprocess.run(
+        [*shlex.split(PYTEST), *shlex.split(tests)], check=False, cwd=tree, env=env, capture_output=True
+    )
+    if baseline.returncode != 0:
+        sys.exit(f"{module}: the tests fail on the unmutated code:\n{baseline.stdout.decode()[-3000:]}")
+    if not session.exists():
+        run(["cosmic-ray", "init", str(cfg), str(session)], tree, env)
+        run(["cr-filter-operators", str(session), str(cfg)], tree, env)
+        if args.sample < 1.0:
+            sample_out(session, args.sample)
+    elif args.rerun_survivors:
+        with sqlite3.connect(session) as db:
+            db.execute("DELETE FROM work_results WHERE test_outcome = 'SURVIVED'")
+    print(f"{module}: running mutants ({tests})", flush=True)
+    run(["cosmic-ray", "exec", str(cfg), str(session)], tree, env)
+    return session
 
 
 def main():
@@ -142,6 +167,7 @@ def main():
     parser.add_argument("--work", type=Path, default=Path("/tmp/jaxsoft-mutation"), help="scratch folder")
     parser.add_argument("--fresh", action="store_true", help="start over instead of resuming")
     parser.add_argument("--rerun-survivors", action="store_true", help="run the session's survivors again")
+    parser.add_argument("--report", action="store_true", help="only summarize the sessions in --work")
     args = parser.parse_args()
     config = tomllib.loads(CONFIG.read_text())
     modules = args.modules or list(config["modules"])
@@ -151,50 +177,30 @@ def main():
     if args.fresh and args.work.exists():
         shutil.rmtree(args.work)
     args.work.mkdir(parents=True, exist_ok=True)
-    tree = args.work / "tree"
-    env = dict(os.environ, PYTHONPATH=str(tree), JAX_PLATFORMS="cpu")
+    env = dict(os.environ, PYTHONPATH=str(args.work / "tree"), JAX_PLATFORMS="cpu")
     for module in modules:
         tests = config["modules"][module]["tests"]
-        name = module.replace("/", ".").removesuffix(".py")
-        cfg, session = args.work / f"{name}.toml", args.work / f"{name}.sqlite"
-        cosmic_ray_config(cfg, module, tests, config["run"]["timeout"], config["run"]["exclude-operators"])
         start = time.perf_counter()
-        scratch_copy(args.work)  # fresh for each module: new tests, and no mutant left behind by a kill
-        baseline = subprocess.run(
-            [*shlex.split(PYTEST), *shlex.split(tests)], check=False, cwd=tree, env=env, capture_output=True
-        )
-        if baseline.returncode != 0:
-            sys.exit(f"{module}: the tests fail on the unmutated code:\n{baseline.stdout.decode()[-3000:]}")
-        if not session.exists():
-            run(["cosmic-ray", "init", str(cfg), str(session)], tree, env)
-            run(["cr-filter-operators", str(session), str(cfg)], tree, env)
-            if args.sample < 1.0:
-                sample_out(session, args.sample)
-        elif args.rerun_survivors:
-            with sqlite3.connect(session) as db:
-                db.execute("DELETE FROM work_results WHERE test_outcome = 'SURVIVED'")
-        print(f"{module}: running mutants ({tests})", flush=True)
-        run(["cosmic-ray", "exec", str(cfg), str(session)], tree, env)
+        if args.report:
+            session = args.work / (module.replace("/", ".").removesuffix(".py") + ".sqlite")
+        else:
+            session = run_module(module, tests, config, args, env)
         dump = subprocess.run(
-            ["cosmic-ray", "dump", str(session)],
-            cwd=tree,
-            env=env,
-            check=True,
-            capture_output=True,
-            text=True,
+            ["cosmic-ray", "dump", str(session)], env=env, check=True, capture_output=True, text=True
         ).stdout.splitlines()
         counts, survivors = summarize(dump, config.get("equivalent", []), module)
         # Read again just before writing: runs of other modules may have finished meanwhile.
         results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {"modules": {}}
-        results["modules"][module] = {
-            **counts,
-            "sample": args.sample,
-            "tests": tests,
-            "command": "nice -n 15 python benchmarks/mutation.py " + " ".join(sys.argv[1:]),
-            "wall_s": round(time.perf_counter() - start, 1),
-            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-            "survivors": survivors,
-        }
+        entry = results["modules"].get(module, {}) if args.report else {}
+        entry |= counts | {"tests": tests, "survivors": survivors}
+        if not args.report:
+            entry |= {
+                "sample": args.sample,
+                "command": "nice -n 15 python benchmarks/mutation.py " + " ".join(sys.argv[1:]),
+                "wall_s": round(time.perf_counter() - start, 1),
+                "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+            }
+        results["modules"][module] = entry
         print(f"{module}: {json.dumps(counts)}", flush=True)
         results |= {
             "tool": f"cosmic-ray {version('cosmic-ray')}",
