@@ -6,6 +6,7 @@ passes without. Fast, so that the mutation run (`benchmarks/mutation.py`) can ru
 every mutant.
 """
 
+import dataclasses
 import json
 
 import jax
@@ -122,6 +123,9 @@ def test_inputs_forms():
     assert normalize_inputs(three)(None, params) is three
     table = np.ones((3, 2))
     assert normalize_inputs(table)(None, params) is table
+    five = lambda t, q, qd, p, extra: t
+    assert normalize_inputs(five)(None, params) is five
+    assert normalize_inputs(max)(None, params) is max  # no signature (ValueError): passed as is
     assert normalize_inputs(PerSample(_inputs_key))(jax.random.key(1), params).shape == (2,)
 
 
@@ -223,3 +227,23 @@ def test_posterior_is_applied_before_the_other_distributions():
     )[0]  # fmt: skip
     np.testing.assert_allclose(params.ke, [80.0], rtol=1e-12)
     np.testing.assert_allclose(params.kb, [0.07], rtol=1e-6)
+
+
+def test_posterior_draw_of_sample_i_uses_its_tag():
+    """The posterior's draw of sample i comes from `fold_in(fold_in(key(seed), i), 50)`."""
+    posterior = Posterior((("mass", 0),), np.log([0.2]), np.array([[0.09]]))
+    params = draw_sample(
+        jax.random.key(5), 2, MC_PARAMS, normalize_param_dists(posterior), jnp.zeros(2), jnp.zeros(2),
+        None, None, normalize_inputs(None), jnp.float64,
+    )[0]  # fmt: skip
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(5), 2), TAGS["posterior"])
+    chol = np.sqrt(0.09 * (1 + 1e-14))
+    expected = 0.2 * np.exp(chol * float(jax.random.normal(key, (1,), jnp.float64)[0]))
+    np.testing.assert_allclose(params.mass, [expected], rtol=1e-12)
+    np.testing.assert_array_equal(params.kb, MC_PARAMS.kb)
+
+
+def test_posterior_is_immutable():
+    posterior = Posterior((("kb", 0),), np.zeros(1), np.eye(1))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        posterior.params = MC_PARAMS
