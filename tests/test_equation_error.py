@@ -174,3 +174,11 @@ def test_estimate_noise_recovers_white_noise_on_a_smooth_signal():
     signal = np.stack([0.3 + 0.01 * (t / t[-1]) ** 4, 1.0 - (t / t[-1]) ** 3], axis=1)
     q = signal + sigma * np.random.default_rng(0).normal(size=signal.shape)
     np.testing.assert_allclose(equation_error.estimate_noise(q, dt), sigma, rtol=0.03)
+
+
+def test_estimate_noise_caps_the_order_below_the_window():
+    """At 100 Hz the 0.05 s window is the minimum 7 samples: any order above 5 means 5."""
+    q = np.random.default_rng(1).normal(size=(300, 2))
+    np.testing.assert_array_equal(
+        equation_error.estimate_noise(q, 0.01, order=9), equation_error.estimate_noise(q, 0.01, order=5)
+    )

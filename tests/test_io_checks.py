@@ -193,6 +193,13 @@ def test_units_are_converted_on_load_including_rates(tmp_path):
     np.testing.assert_array_equal(log.tau, tau)
 
 
+def test_rates_follow_a_length_unit_alone(tmp_path):
+    t, q, tau = arrays()
+    write_log(tmp_path / "log.csv", t, q, tau, qd=np.ones_like(q), metadata={"units": {"d": "mm"}})
+    log = load_log(tmp_path / "log.csv")
+    np.testing.assert_allclose(log.qd, [[1e-3, 1e-3, 1.0, 1.0]] * t.size, rtol=1e-12)  # mm/s -> m/s
+
+
 def test_sidecar_given_explicitly_or_as_toml(tmp_path):
     t, q, tau = arrays()
     write_log(tmp_path / "log.csv", t, q, tau)

@@ -243,7 +243,18 @@ def test_posterior_draw_of_sample_i_uses_its_tag():
     np.testing.assert_array_equal(params.kb, MC_PARAMS.kb)
 
 
-def test_posterior_is_immutable():
+def test_posterior_and_per_sample_are_immutable():
     posterior = Posterior((("kb", 0),), np.zeros(1), np.eye(1))
     with pytest.raises(dataclasses.FrozenInstanceError):
         posterior.params = MC_PARAMS
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        PerSample(_inputs_key).fn = None
+
+
+def test_positive_semidefinite_check_is_relative_to_the_covariance_scale():
+    """Rounding-size negative eigenvalues pass at any scale; a real one fails at any scale."""
+    entries = (("kb", 0), ("ke", 0))
+    big = 1e6 * np.ones((2, 2)) - np.diag([1e-7, 0.0])  # smallest eigenvalue -5e-8: 5e-14 relative
+    Posterior(entries, np.zeros(2), big)
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        Posterior(entries, np.zeros(2), 1e-6 * np.array([[1.0, 1.1], [1.1, 1.0]]))  # eigenvalue -1e-7
