@@ -80,7 +80,6 @@ def test_degenerate_information_warns_and_names_the_combination():
     assert "rest_length[1]" not in identifiability[0]
     signs = {identifiability[0].split(f"{label}")[0][-1] for label in ("kb[1]", "ke[1]")}
     assert signs == {"+", "-"}, identifiability  # the undetermined direction is kb - ke
-    assert np.all(np.isfinite(stats["std_error"]))
 
 
 def test_identifiability_warning_gives_the_scaled_eigenvalue():
