@@ -182,3 +182,12 @@ def test_estimate_noise_caps_the_order_below_the_window():
     np.testing.assert_array_equal(
         equation_error.estimate_noise(q, 0.01, order=9), equation_error.estimate_noise(q, 0.01, order=5)
     )
+
+
+def test_equation_error_without_any_excitation_of_the_free_field():
+    """A log that never bends, kb alone free: its column is zero, nothing is determined."""
+    params, info = equation_error.initialize(
+        MODEL, [exact_log(straight=True)], free_set(("kb",)), TRUE.replace(kb=0.5)
+    )
+    assert info_field(info, "rank") == 0 and info_field(info, "condition") == float("inf")
+    np.testing.assert_array_equal(params.kb, [0.5])
