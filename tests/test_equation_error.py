@@ -191,3 +191,18 @@ def test_equation_error_without_any_excitation_of_the_free_field():
     )
     assert info_field(info, "rank") == 0 and info_field(info, "condition") == float("inf")
     np.testing.assert_array_equal(params.kb, [0.5])
+
+
+def test_equation_error_uses_at_most_max_rows_per_log(exact):
+    """2001 usable rows are one too many: every second row is used."""
+    n = 2001 + 2 * (equation_error.smoothing_window(exact.dt, 0.05) // 2)
+    long = Log(
+        t=np.arange(n) * exact.dt,
+        q=np.tile(exact.q, (3, 1))[:n],
+        tau=np.tile(exact.tau, (3, 1))[:n],
+        qd=None,
+        meta={},
+        source="long",
+    )
+    _, info = equation_error.initialize(MODEL, [long], free_set(("ke",)), TRUE)
+    assert info_field(info, "rows") == 1001

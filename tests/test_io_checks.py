@@ -7,6 +7,7 @@ files have neutral names, and messages are checked on their specific phrase.
 
 import json
 import os
+import re
 import stat
 
 import numpy as np
@@ -83,6 +84,7 @@ def test_write_json_converts_numpy_values(tmp_path):
     [
         ({"t": np.zeros((30, 1))}, r"expected t \(T,\) and q \(T, 2N\), got \(30, 1\) and \(30, 4\)"),
         ({"q": np.zeros((29, 4))}, r"expected t \(T,\) and q \(T, 2N\)"),
+        ({"q": np.zeros((31, 4)), "tau": np.zeros((31, 4))}, r"expected t \(T,\) and q \(T, 2N\)"),
         ({"q": np.zeros((30, 3))}, r"expected t \(T,\) and q \(T, 2N\)"),
         ({"tau": np.zeros((30, 2))}, r"tau must have the shape of q \(30, 4\), got \(30, 2\)"),
         ({"qd": np.zeros((30, 2))}, r"qd must have the shape of q \(30, 4\), got \(30, 2\)"),
@@ -156,6 +158,7 @@ def test_noise_std_list_and_missing_metadata(tmp_path):
         ),
         ({"units": {"tau_length": "kN"}}, "unit 'kN' for tau_length is not supported: use N (or one of [])"),
         ({"noise_std": [1, 2]}, "noise_std has shape (2,), expected (4,) for the 2 sections of <file>"),
+        ({"noise_std": [1, 2, 3, 4, 5]}, "noise_std has shape (5,), expected (4,)"),
         ({"noise_std": ["a", 1, 1, 1]}, "noise_std must be numbers, got ['a', 1, 1, 1]"),
         ({"noise_std": [0.1, -0.1, 0.1, 0.1]}, "sidecar masses and noise levels must be finite and >= 0"),
         (
@@ -193,11 +196,39 @@ def test_units_are_converted_on_load_including_rates(tmp_path):
     np.testing.assert_array_equal(log.tau, tau)
 
 
-def test_rates_follow_a_length_unit_alone(tmp_path):
+@pytest.mark.parametrize("units, factor", [({"d": "mm"}, [1e-3, 1.0]), ({"kappa": "1/mm"}, [1.0, 1e3])])
+def test_rates_follow_a_length_or_curvature_unit_alone(tmp_path, units, factor):
     t, q, tau = arrays()
-    write_log(tmp_path / "log.csv", t, q, tau, qd=np.ones_like(q), metadata={"units": {"d": "mm"}})
+    write_log(tmp_path / "log.csv", t, q, tau, qd=np.ones_like(q), metadata={"units": units})
     log = load_log(tmp_path / "log.csv")
-    np.testing.assert_allclose(log.qd, [[1e-3, 1e-3, 1.0, 1.0]] * t.size, rtol=1e-12)  # mm/s -> m/s
+    np.testing.assert_allclose(log.qd, np.repeat(factor, N)[None, :] * np.ones_like(q), rtol=1e-12)
+
+
+def test_noise_std_list_follows_the_section_count(tmp_path):
+    rng = np.random.default_rng(0)
+    t = np.arange(30) * 0.01
+    q = np.concatenate([0.3 + 0.01 * rng.normal(size=(30, 3)), rng.normal(size=(30, 3))], axis=1)
+    write_log(tmp_path / "log.csv", t, q, q, metadata={"noise_std": [1, 2, 3, 4, 5, 6]})
+    np.testing.assert_array_equal(load_log(tmp_path / "log.csv").noise_std, [1, 2, 3, 4, 5, 6])
+
+
+def test_any_suffix_but_npz_is_read_as_csv(tmp_path):
+    t, q, tau = arrays()
+    write_log(tmp_path / "log.csv", t, q, tau)
+    (tmp_path / "log.csv").rename(tmp_path / "log.txt")
+    np.testing.assert_array_equal(load_log(tmp_path / "log.txt").q, q)
+
+
+NUMBER = r"(np\.float64\()?{}\)?"  # NumPy 2 may print scalars as np.float64(x)
+
+
+@pytest.mark.parametrize("kind", ["repeated", "decreasing"])
+def test_time_messages_give_the_two_stamps(tmp_path, kind):
+    t, q, tau = arrays()
+    t[6] = t[5] if kind == "repeated" else t[5] - 0.001
+    message = refused(npz(tmp_path, t=t, q=q, tau=tau))
+    stamps = rf"\(t = {NUMBER.format(re.escape(repr(float(t[5]))))} then {NUMBER.format(re.escape(repr(float(t[6]))))}\)"
+    assert re.search(rf"time is {kind} at sample 6 {stamps}: times must increase strictly", message), message
 
 
 def test_sidecar_given_explicitly_or_as_toml(tmp_path):
