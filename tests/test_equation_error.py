@@ -206,3 +206,37 @@ def test_equation_error_uses_at_most_max_rows_per_log(exact):
     )
     _, info = equation_error.initialize(MODEL, [long], free_set(("ke",)), TRUE)
     assert info_field(info, "rows") == 1001
+
+
+def test_a_negative_estimate_falls_back_to_the_start(exact):
+    """Curvature torques of the wrong sign make kb come out negative: warned, start kept."""
+    flipped = Log(t=exact.t, q=exact.q, tau=exact.tau * [1.0, -1.0], qd=None, meta={}, source="flipped")
+    params, info = equation_error.initialize(
+        MODEL, [flipped], free_set(("kb",)), TRUE.replace(kb=0.5, ke=100.0)
+    )
+    warnings = info_warnings(info)
+    assert any(
+        w.startswith("equation error: kb[1] estimated <= 0 or undetermined: starting from") for w in warnings
+    )
+    np.testing.assert_array_equal(params.kb, [0.5])
+
+
+def test_savgol_coefficients_match_scipy():
+    from scipy.signal import savgol_coeffs
+
+    for deriv in range(3):
+        for position in (-3, 0, 2):
+            ours = equation_error.savgol_coefficients(7, 3, deriv, position=position)
+            np.testing.assert_allclose(
+                ours, savgol_coeffs(7, 3, deriv=deriv, pos=position + 3, use="dot"), rtol=1e-9, atol=1e-12
+            )
+
+
+def test_estimate_noise_default_window_is_50_ms():
+    q = np.random.default_rng(2).normal(size=(400, 2))
+    np.testing.assert_array_equal(
+        equation_error.estimate_noise(q, 0.002), equation_error.estimate_noise(q, 0.002, window_s=0.05)
+    )
+    assert not np.array_equal(
+        equation_error.estimate_noise(q, 0.002), equation_error.estimate_noise(q, 0.002, window_s=0.02)
+    )
