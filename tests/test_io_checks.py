@@ -5,6 +5,7 @@ Companion of test_io.py, written from the survivors of a mutation run (issue 15)
 files have neutral names, and messages are checked on their specific phrase.
 """
 
+import dataclasses
 import json
 import os
 import re
@@ -85,6 +86,7 @@ def test_write_json_converts_numpy_values(tmp_path):
         ({"t": np.zeros((30, 1))}, r"expected t \(T,\) and q \(T, 2N\), got \(30, 1\) and \(30, 4\)"),
         ({"q": np.zeros((29, 4))}, r"expected t \(T,\) and q \(T, 2N\)"),
         ({"q": np.zeros((31, 4)), "tau": np.zeros((31, 4))}, r"expected t \(T,\) and q \(T, 2N\)"),
+        ({"q": np.zeros((30, 4, 1)), "tau": np.zeros((30, 4, 1))}, r"expected t \(T,\) and q \(T, 2N\)"),
         ({"q": np.zeros((30, 3))}, r"expected t \(T,\) and q \(T, 2N\)"),
         ({"tau": np.zeros((30, 2))}, r"tau must have the shape of q \(30, 4\), got \(30, 2\)"),
         ({"qd": np.zeros((30, 2))}, r"qd must have the shape of q \(30, 4\), got \(30, 2\)"),
@@ -128,6 +130,13 @@ def test_log_properties_from_the_sidecar(tmp_path):
     assert log.qd is None and log.n_sections == N and log.source == str(tmp_path / "log.csv")
 
 
+def test_log_is_immutable(tmp_path):
+    t, q, tau = arrays()
+    write_log(tmp_path / "log.csv", t, q, tau)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        load_log(tmp_path / "log.csv").t = t
+
+
 def test_noise_std_list_and_missing_metadata(tmp_path):
     t, q, tau = arrays()
     write_log(tmp_path / "log.csv", t, q, tau, metadata={"noise_std": [1, 2, 3, 4]})
@@ -159,6 +168,7 @@ def test_noise_std_list_and_missing_metadata(tmp_path):
         ({"units": {"tau_length": "kN"}}, "unit 'kN' for tau_length is not supported: use N (or one of [])"),
         ({"noise_std": [1, 2]}, "noise_std has shape (2,), expected (4,) for the 2 sections of <file>"),
         ({"noise_std": [1, 2, 3, 4, 5]}, "noise_std has shape (5,), expected (4,)"),
+        ({"mass": [0.1, 0.1, 0.1]}, "section_mass_kg has shape (3,), expected (2,) for the 2 sections"),
         ({"noise_std": ["a", 1, 1, 1]}, "noise_std must be numbers, got ['a', 1, 1, 1]"),
         ({"noise_std": [0.1, -0.1, 0.1, 0.1]}, "sidecar masses and noise levels must be finite and >= 0"),
         (
