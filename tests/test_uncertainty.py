@@ -161,6 +161,7 @@ def test_degrees_of_freedom_are_at_least_one():
         assert stats["dof"] == 1 and stats["residual_variance"] == 6.0
 
 
+@pytest.mark.filterwarnings("ignore:invalid value encountered in divide:RuntimeWarning")  # its own 0 / 0
 def test_an_unknown_without_information_is_named_and_leaves_the_others_alone():
     """A zero column (the data say nothing of rest_length): one warning naming it alone, and
     the other two keep the closed-form covariance of the problem without it."""
