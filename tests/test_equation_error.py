@@ -78,7 +78,7 @@ def test_equation_error_recovers_the_free_fields_and_keeps_the_fixed(exact, free
     """Catches: the sign of the `ke d*` column flipped when `ke` is free and `rest_length`
     fixed (or any column of a free/fixed combination built wrongly)."""
     base = TRUE.replace(**{name: getattr(WRONG, name) for name in free})
-    params, info = equation_error.initialize(MODEL, [exact], free_set(free), base)
+    params, info = initialized(MODEL, [exact], free_set(free), base)
     assert info_warnings(info) == []
     for name in ("mass", "kb", "ke", "rest_length", "damping"):
         np.testing.assert_allclose(getattr(params, name), getattr(TRUE, name), rtol=1e-4, err_msg=name)
@@ -86,7 +86,7 @@ def test_equation_error_recovers_the_free_fields_and_keeps_the_fixed(exact, free
 
 def test_equation_error_warns_when_the_data_do_not_determine_a_field():
     """A log that never bends does not determine kb: warned, and kb keeps its starting value."""
-    params, info = equation_error.initialize(
+    params, info = initialized(
         MODEL, [exact_log(straight=True)], free_set(("kb", "ke")), TRUE.replace(kb=0.5, ke=100.0)
     )
     warnings = info_warnings(info)
@@ -96,6 +96,12 @@ def test_equation_error_warns_when_the_data_do_not_determine_a_field():
     )
     np.testing.assert_array_equal(params.kb, [0.5])
     np.testing.assert_allclose(params.ke, TRUE.ke, rtol=1e-4)
+
+
+def initialized(*args, **kwargs):
+    """`(params, estimate)` of `equation_error.initialize` (an `InitialEstimate`)."""
+    estimate = equation_error.initialize(*args, **kwargs)
+    return estimate.params, estimate
 
 
 def info_field(info, name):
@@ -108,7 +114,7 @@ def test_equation_error_uses_logged_rates_and_reports_its_system(exact):
     gives the rows used, the unknowns, the rank and a finite condition number."""
     t, w = exact.t, 2 * np.pi * 0.4
     base = TRUE.replace(kb=0.5, ke=100.0)
-    params, info = equation_error.initialize(MODEL, [exact], free_set(("kb", "ke")), base)
+    params, info = initialized(MODEL, [exact], free_set(("kb", "ke")), base)
     half = equation_error.smoothing_window(exact.dt, 0.05) // 2
     assert info_field(info, "rows") == t.size - 2 * half
     assert info_field(info, "n_unknowns") == 2 and info_field(info, "rank") == 2
@@ -116,7 +122,7 @@ def test_equation_error_uses_logged_rates_and_reports_its_system(exact):
     wrong_rates = Log(
         t=t, q=exact.q, tau=exact.tau, qd=np.sin(w * t)[:, None] * [1.0, 1.0], meta={}, source="x"
     )
-    biased, _ = equation_error.initialize(MODEL, [wrong_rates], free_set(("kb", "ke")), base)
+    biased, _ = initialized(MODEL, [wrong_rates], free_set(("kb", "ke")), base)
     assert not np.allclose(biased.ke, params.ke, rtol=0.01)  # the logged rates were used
 
 
@@ -129,7 +135,7 @@ def test_equation_error_strides_long_logs_to_max_rows(exact):
         meta={},
         source="long",
     )
-    _, info = equation_error.initialize(MODEL, [long, exact], free_set(("ke",)), TRUE)
+    _, info = initialized(MODEL, [long, exact], free_set(("ke",)), TRUE)
     half = equation_error.smoothing_window(exact.dt, 0.05) // 2
     rows = np.arange(half, long.t.size - half)
     expected = rows[:: int(np.ceil(rows.size / equation_error.MAX_ROWS))].size + exact.t.size - 2 * half
@@ -186,7 +192,7 @@ def test_estimate_noise_caps_the_order_below_the_window():
 
 def test_equation_error_without_any_excitation_of_the_free_field():
     """A log that never bends, kb alone free: its column is zero, nothing is determined."""
-    params, info = equation_error.initialize(
+    params, info = initialized(
         MODEL, [exact_log(straight=True)], free_set(("kb",)), TRUE.replace(kb=0.5)
     )
     assert info_field(info, "rank") == 0 and info_field(info, "condition") == float("inf")
@@ -204,14 +210,14 @@ def test_equation_error_uses_at_most_max_rows_per_log(exact):
         meta={},
         source="long",
     )
-    _, info = equation_error.initialize(MODEL, [long], free_set(("ke",)), TRUE)
+    _, info = initialized(MODEL, [long], free_set(("ke",)), TRUE)
     assert info_field(info, "rows") == 1001
 
 
 def test_a_negative_estimate_falls_back_to_the_start(exact):
     """Curvature torques of the wrong sign make kb come out negative: warned, start kept."""
     flipped = Log(t=exact.t, q=exact.q, tau=exact.tau * [1.0, -1.0], qd=None, meta={}, source="flipped")
-    params, info = equation_error.initialize(
+    params, info = initialized(
         MODEL, [flipped], free_set(("kb",)), TRUE.replace(kb=0.5, ke=100.0)
     )
     warnings = info_warnings(info)
