@@ -489,7 +489,7 @@ def _validate(log):
         k = int(bad[0])
         kind = "repeated" if step[k] == 0 else "decreasing"
         raise LogError(
-            f"{path}: time is {kind} at sample {k + 1} (t = {t[k]!r} then {t[k + 1]!r}): "
+            f"{path}: time is {kind} at sample {k + 1} (t = {float(t[k])!r} then {float(t[k + 1])!r}): "
             "times must increase strictly"
         )
     median = float(np.median(step))
@@ -497,11 +497,11 @@ def _validate(log):
     if off.size:
         k = int(off[0])
         raise LogError(
-            f"{path}: non-uniform sampling at sample {k + 1} (step {step[k]!r} s, median {median!r} s): "
+            f"{path}: non-uniform sampling at sample {k + 1} (step {float(step[k])!r} s, median {median!r} s): "
             "resample the log to a uniform rate first (jaxsoft refuses to interpolate measurements)"
         )
     lengths = q[:, :n]
     bad = np.argwhere(lengths <= 0)
     if bad.size:
         row, col = bad[0]
-        raise LogError(f"{path}: section length d{col + 1} = {lengths[row, col]!r} <= 0 at sample {row}")
+        raise LogError(f"{path}: section length d{col + 1} = {float(lengths[row, col])!r} <= 0 at sample {row}")

@@ -98,6 +98,10 @@ def _summarize(theta, H, cost, n_residuals, labels):
     inv = np.linalg.pinv(scaled, rcond=IDENTIFIABILITY_RATIO)
     covariance_log = variance * inv / np.outer(scale, scale)
     std_log = np.sqrt(np.maximum(np.diag(covariance_log), 0.0))
+    # The pseudo-inverse gives an undetermined direction zero variance: report the entries
+    # that take part in one as unbounded instead (interval [0, inf), std error inf).
+    undetermined = np.any(np.abs(eigvec[:, weak]) > 0.2, axis=1)
+    std_log = np.where(undetermined, np.inf, std_log)
     correlation = covariance_log / np.outer(np.maximum(std_log, 1e-300), np.maximum(std_log, 1e-300))
     for i in range(P):
         for j in range(i + 1, P):
@@ -105,7 +109,7 @@ def _summarize(theta, H, cost, n_residuals, labels):
                 warnings.append(
                     f"{labels[i]} and {labels[j]} are nearly confounded (correlation {correlation[i, j]:+.3f})"
                 )
-    for i in np.flatnonzero(std_log > 1.0):
+    for i in np.flatnonzero((std_log > 1.0) & ~undetermined):  # undetermined ones are warned above
         warnings.append(
             f"{labels[i]} is poorly determined: its 95 % interval spans a factor {np.exp(min(2 * Z95 * std_log[i], 700.0)):.3g}"
         )

@@ -130,6 +130,11 @@ class Posterior:
                 f"Posterior: {k} free entries need an estimate of shape ({k},) and a covariance of shape "
                 f"({k}, {k}), got {np.shape(self.estimate_log)} and {np.shape(self.covariance_log)}"
             )
+        if not np.all(np.isfinite(self.estimate_log)):
+            raise ValueError(
+                "Posterior: the estimate must be finite (a log-normal needs positive fitted values), "
+                f"got log values {np.asarray(self.estimate_log).tolist()}"
+            )
         cov = np.asarray(self.covariance_log, float)
         if not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T, rtol=1e-10, atol=0):
             raise ValueError("Posterior: the covariance must be finite and symmetric")
