@@ -143,6 +143,8 @@ def strict_json(obj):
         return strict_json(np.asarray(obj).tolist()) if np.ndim(obj) else strict_json(np.asarray(obj).item())
     if isinstance(obj, float) and not np.isfinite(obj):
         return None
+    if obj is not None and not isinstance(obj, (str, int, float)):
+        raise TypeError(f"cannot write {type(obj).__name__} to JSON")
     return obj
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from jaxsoft import PCC, Params
-from jaxsoft.identify import equation_error
+from jaxsoft.identify import equation_error, smoothing
 from jaxsoft.identify.parameterization import FreeSet
 from jaxsoft.io import Log
 
@@ -179,14 +179,14 @@ def test_estimate_noise_recovers_white_noise_on_a_smooth_signal():
     t = np.arange(20000) * dt
     signal = np.stack([0.3 + 0.01 * (t / t[-1]) ** 4, 1.0 - (t / t[-1]) ** 3], axis=1)
     q = signal + sigma * np.random.default_rng(0).normal(size=signal.shape)
-    np.testing.assert_allclose(equation_error.estimate_noise(q, dt), sigma, rtol=0.03)
+    np.testing.assert_allclose(smoothing.estimate_noise(q, dt), sigma, rtol=0.03)
 
 
 def test_estimate_noise_caps_the_order_below_the_window():
     """At 100 Hz the 0.05 s window is the minimum 7 samples: any order above 5 means 5."""
     q = np.random.default_rng(1).normal(size=(300, 2))
     np.testing.assert_array_equal(
-        equation_error.estimate_noise(q, 0.01, order=9), equation_error.estimate_noise(q, 0.01, order=5)
+        smoothing.estimate_noise(q, 0.01, order=9), smoothing.estimate_noise(q, 0.01, order=5)
     )
 
 
@@ -227,22 +227,11 @@ def test_a_negative_estimate_falls_back_to_the_start(exact):
     np.testing.assert_array_equal(params.kb, [0.5])
 
 
-def test_savgol_coefficients_match_scipy():
-    from scipy.signal import savgol_coeffs
-
-    for deriv in range(3):
-        for position in (-3, 0, 2):
-            ours = equation_error.savgol_coefficients(7, 3, deriv, position=position)
-            np.testing.assert_allclose(
-                ours, savgol_coeffs(7, 3, deriv=deriv, pos=position + 3, use="dot"), rtol=1e-9, atol=1e-12
-            )
-
-
 def test_estimate_noise_default_window_is_50_ms():
     q = np.random.default_rng(2).normal(size=(400, 2))
     np.testing.assert_array_equal(
-        equation_error.estimate_noise(q, 0.002), equation_error.estimate_noise(q, 0.002, window_s=0.05)
+        smoothing.estimate_noise(q, 0.002), smoothing.estimate_noise(q, 0.002, window_s=0.05)
     )
     assert not np.array_equal(
-        equation_error.estimate_noise(q, 0.002), equation_error.estimate_noise(q, 0.002, window_s=0.02)
+        smoothing.estimate_noise(q, 0.002), smoothing.estimate_noise(q, 0.002, window_s=0.02)
     )

@@ -43,18 +43,18 @@ def test_covariance_is_the_closed_form_of_linear_least_squares(n_nuisance):
     dof = J.shape[0] - J.shape[1]
     expected = cost / dof * np.linalg.inv(H)[:3, :3]
     stats = uncertainty.summarize(theta, H, cost, J.shape[0], LABELS)
-    assert stats["dof"] == dof
-    np.testing.assert_allclose(stats["residual_variance"], cost / dof, rtol=1e-12)
-    np.testing.assert_allclose(stats["covariance_log"], expected, rtol=1e-9, atol=1e-15)
+    assert stats.dof == dof
+    np.testing.assert_allclose(stats.residual_variance, cost / dof, rtol=1e-12)
+    np.testing.assert_allclose(stats.covariance_log, expected, rtol=1e-9, atol=1e-15)
     std_log = np.sqrt(np.diag(expected))
     value = np.exp(theta)
-    np.testing.assert_allclose(stats["value"], value, rtol=1e-12)
-    np.testing.assert_allclose(stats["std_error"], value * std_log, rtol=1e-9)  # delta method
-    np.testing.assert_allclose(stats["ci95_low"], np.exp(theta - 1.959963984540054 * std_log), rtol=1e-9)
-    np.testing.assert_allclose(stats["ci95_high"], np.exp(theta + 1.959963984540054 * std_log), rtol=1e-9)
-    np.testing.assert_allclose(stats["correlation"], expected / np.outer(std_log, std_log), rtol=1e-9)
-    np.testing.assert_allclose(np.diag(stats["correlation"]), 1.0, rtol=1e-12)
-    assert stats["warnings"] == []
+    np.testing.assert_allclose(stats.value, value, rtol=1e-12)
+    np.testing.assert_allclose(stats.std_error, value * std_log, rtol=1e-9)  # delta method
+    np.testing.assert_allclose(stats.ci95_low, np.exp(theta - 1.959963984540054 * std_log), rtol=1e-9)
+    np.testing.assert_allclose(stats.ci95_high, np.exp(theta + 1.959963984540054 * std_log), rtol=1e-9)
+    np.testing.assert_allclose(stats.correlation, expected / np.outer(std_log, std_log), rtol=1e-9)
+    np.testing.assert_allclose(np.diag(stats.correlation), 1.0, rtol=1e-12)
+    assert stats.warnings == []
 
 
 def test_covariance_scales_with_the_residual_variance():
@@ -64,8 +64,8 @@ def test_covariance_scales_with_the_residual_variance():
     x, cost = least_squares(J, y)
     one = uncertainty.summarize(x, J.T @ J, cost, J.shape[0], LABELS)
     four = uncertainty.summarize(x, J.T @ J, 4 * cost, J.shape[0], LABELS)
-    np.testing.assert_allclose(four["covariance_log"], 4 * one["covariance_log"], rtol=1e-12)
-    np.testing.assert_allclose(four["std_error"], 2 * one["std_error"], rtol=1e-12)
+    np.testing.assert_allclose(four.covariance_log, 4 * one.covariance_log, rtol=1e-12)
+    np.testing.assert_allclose(four.std_error, 2 * one.std_error, rtol=1e-12)
 
 
 def test_degenerate_information_warns_and_names_the_combination():
@@ -74,8 +74,8 @@ def test_degenerate_information_warns_and_names_the_combination():
     J[:, 1] = J[:, 0]
     x, cost = least_squares(J, y)
     stats = uncertainty.summarize(x, J.T @ J, cost, J.shape[0], LABELS)
-    identifiability = [w for w in stats["warnings"] if w.startswith("not identifiable")]
-    assert len(identifiability) == 1, stats["warnings"]
+    identifiability = [w for w in stats.warnings if w.startswith("not identifiable")]
+    assert len(identifiability) == 1, stats.warnings
     assert "kb[1]" in identifiability[0] and "ke[1]" in identifiability[0]
     assert "rest_length[1]" not in identifiability[0]
     signs = {identifiability[0].split(f"{label}")[0][-1] for label in ("kb[1]", "ke[1]")}
@@ -87,8 +87,8 @@ def test_identifiability_warning_gives_the_scaled_eigenvalue():
     the warning quotes `(1 - r) / (1 + r)`, relative to the largest."""
     r = 1.0 - 2e-9
     stats = uncertainty.summarize(np.zeros(3), block_information(2e-9), 10.0, 13, LABELS)
-    assert len(stats["warnings"]) == 1, stats["warnings"]
-    assert stats["warnings"][0].endswith(f"in log-space (scaled eigenvalue {(1 - r) / (1 + r):.1e})")
+    assert len(stats.warnings) == 1, stats.warnings
+    assert stats.warnings[0].endswith(f"in log-space (scaled eigenvalue {(1 - r) / (1 + r):.1e})")
 
 
 def block_information(gap, scale=(2.0, 3.0, 4.0)):
@@ -104,8 +104,8 @@ def test_identifiability_threshold_is_relative_to_the_largest_scaled_eigenvalue(
     """Weak when the smallest scaled eigenvalue is below 1e-8 times the largest (here 2),
     whatever the units of the unknowns (the diagonal of the information)."""
     stats = uncertainty.summarize(np.zeros(3), block_information(gap, scale), 10.0, 13, LABELS)
-    assert any(w.startswith("not identifiable") for w in stats["warnings"]) == weak, stats["warnings"]
-    assert any("nearly confounded" in w for w in stats["warnings"]) == (not weak), stats["warnings"]
+    assert any(w.startswith("not identifiable") for w in stats.warnings) == weak, stats.warnings
+    assert any("nearly confounded" in w for w in stats.warnings) == (not weak), stats.warnings
 
 
 def test_identifiability_warning_names_the_four_largest_components_first():
@@ -115,7 +115,7 @@ def test_identifiability_warning_names_the_four_largest_components_first():
     H = np.eye(5) - np.outer(v, v)  # information everywhere but along v
     labels = ["a", "b", "c", "d", "e"]
     stats = uncertainty.summarize(np.zeros(5), H, 10.0, 15, labels)
-    (warning,) = [w for w in stats["warnings"] if w.startswith("not identifiable")]
+    (warning,) = [w for w in stats.warnings if w.startswith("not identifiable")]
     names = warning.split("(")[1].split(")")[0].split()
     assert [name[1:] for name in names] == ["a", "b", "c", "d"], warning
     assert len({name[0] for name in names}) == 1, warning  # one sign: they move together
@@ -126,12 +126,12 @@ def test_confounded_and_poorly_determined_parameters_are_reported():
     J[:, 1] = J[:, 0] + 1e-3 * J[:, 1]  # nearly confounded, still identifiable
     x, cost = least_squares(J, y)
     stats = uncertainty.summarize(x, J.T @ J, cost, J.shape[0], LABELS)
-    rho = stats["correlation"][0, 1]
+    rho = stats.correlation[0, 1]
     assert abs(rho) > 0.99
-    assert f"kb[1] and ke[1] are nearly confounded (correlation {rho:+.3f})" in stats["warnings"]
-    assert not any(w.startswith("not identifiable") for w in stats["warnings"])
-    std_log = np.sqrt(np.diag(stats["covariance_log"]))
-    poor = [w for w in stats["warnings"] if "poorly determined" in w]
+    assert f"kb[1] and ke[1] are nearly confounded (correlation {rho:+.3f})" in stats.warnings
+    assert not any(w.startswith("not identifiable") for w in stats.warnings)
+    std_log = np.sqrt(np.diag(stats.covariance_log))
+    poor = [w for w in stats.warnings if "poorly determined" in w]
     assert std_log[0] > 1.0 and std_log[2] < 1.0
     factor = np.exp(2 * 1.959963984540054 * std_log[0])
     assert f"kb[1] is poorly determined: its 95 % interval spans a factor {factor:.3g}" in poor
@@ -142,23 +142,23 @@ def test_well_determined_parameters_raise_no_warning_at_the_threshold():
     """std of the log just under 1 (interval factor ~50): no 'poorly determined' warning."""
     H = np.diag([1.0 / 0.99**2, 4.0, 9.0])
     stats = uncertainty.summarize(np.zeros(3), H, 10.0, 13, LABELS)  # residual variance 1
-    np.testing.assert_allclose(np.sqrt(np.diag(stats["covariance_log"])), [0.99, 0.5, 1 / 3], rtol=1e-12)
-    assert stats["warnings"] == []
+    np.testing.assert_allclose(np.sqrt(np.diag(stats.covariance_log)), [0.99, 0.5, 1 / 3], rtol=1e-12)
+    assert stats.warnings == []
     over = uncertainty.summarize(np.zeros(3), np.diag([1.0 / 1.01**2, 4.0, 9.0]), 10.0, 13, LABELS)
-    assert [w.split(":")[0] for w in over["warnings"]] == ["kb[1] is poorly determined"]
+    assert [w.split(":")[0] for w in over.warnings] == ["kb[1] is poorly determined"]
     huge = uncertainty.summarize(np.zeros(3), np.diag([1e-6, 4.0, 9.0]), 10.0, 13, LABELS)
-    assert huge["warnings"] == [
+    assert huge.warnings == [
         f"kb[1] is poorly determined: its 95 % interval spans a factor {np.exp(700.0):.3g}"
     ]
-    assert huge["ci95_high"][0] == np.inf and huge["ci95_low"][0] == 0.0
+    assert huge.ci95_high[0] == np.inf and huge.ci95_low[0] == 0.0
 
 
 def test_degrees_of_freedom_are_at_least_one():
     H = np.eye(3)
-    assert uncertainty.summarize(np.zeros(3), H, 6.0, 5, LABELS)["dof"] == 2
+    assert uncertainty.summarize(np.zeros(3), H, 6.0, 5, LABELS).dof == 2
     for n_residuals in (4, 3, 1):
         stats = uncertainty.summarize(np.zeros(3), H, 6.0, n_residuals, LABELS)
-        assert stats["dof"] == 1 and stats["residual_variance"] == 6.0
+        assert stats.dof == 1 and stats.residual_variance == 6.0
 
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered in divide:RuntimeWarning")  # its own 0 / 0
@@ -170,10 +170,10 @@ def test_an_unknown_without_information_is_named_and_leaves_the_others_alone():
     x, cost = least_squares(J[:, :2], y)
     theta = np.append(x, 0.0)
     stats = uncertainty.summarize(theta, J.T @ J, cost, J.shape[0], LABELS)
-    identifiability = [w for w in stats["warnings"] if w.startswith("not identifiable")]
-    assert len(identifiability) == 1, stats["warnings"]
+    identifiability = [w for w in stats.warnings if w.startswith("not identifiable")]
+    assert len(identifiability) == 1, stats.warnings
     assert re.search(r"combination \([+-]rest_length\[1\]\) in", identifiability[0]), identifiability
     expected = cost / (J.shape[0] - 3) * np.linalg.inv(J[:, :2].T @ J[:, :2])
-    np.testing.assert_allclose(stats["covariance_log"][:2, :2], expected, rtol=1e-9)
+    np.testing.assert_allclose(stats.covariance_log[:2, :2], expected, rtol=1e-9)
     std = np.sqrt(np.diag(expected))
-    np.testing.assert_allclose(stats["correlation"][:2, :2], expected / np.outer(std, std), rtol=1e-9)
+    np.testing.assert_allclose(stats.correlation[:2, :2], expected / np.outer(std, std), rtol=1e-9)
