@@ -151,8 +151,9 @@ def _step_count(dt, t1, save_every):
 
 
 def simulate(
-    model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0, solver="rk4", batched=False
-):
+    model, params, q0, qd0, inputs=None, *, dt, t1, save_every=1, t0=0.0, step0=0, solver="rk4",
+    batched=False,
+):  # fmt: skip
     """Roll the arm out from `(q0, qd0)` over `[t0, t0 + t1]` with fixed-step RK4.
 
     **Arguments:**
@@ -161,7 +162,10 @@ def simulate(
       sets the precision.
     - `inputs`: see `as_input_function` (None, `tau(t, q, qd)`, `InputTable`, array).
     - `dt`: step, s; `t1`: duration, s (a whole number of steps); `save_every`:
-      steps between saved samples; `t0`: start time, s (may be traced).
+      steps between saved samples; `t0`: start time, s (may be traced); `step0`: steps
+      already taken (an integer, may be traced): this call's step k is at
+      `t0 + (step0 + k) dt` and `status.step` counts from `step0`, so a horizon cut into
+      windows, each from the last state of the one before, is bitwise one rollout.
     - `solver`: `"rk4"` (classical, 4th order, default) or `"semi_implicit_euler"`.
     - `batched`: set True when the call runs under `jax.vmap` (as `montecarlo` and
       `identify` do). The state is then carried as 4N separate numbers and the dynamics
@@ -190,10 +194,11 @@ def simulate(
     if q0.shape != (n_joints,) or qd0.shape != (n_joints,):
         raise ValueError(f"q0 and qd0 must have shape ({n_joints},), got {q0.shape} and {qd0.shape}")
     t0 = jnp.asarray(t0, dtype)
+    step0 = jnp.asarray(step0, jnp.int32)
     if inputs is not None and not callable(inputs):
         inputs = as_input_function(inputs, n_joints, dt, dtype, t0)
     static = dict(dt=dt, t1=t1, save_every=int(save_every), solver=solver, batched=bool(batched))
-    arrays = (params, q0, qd0, t0)
+    arrays = (params, q0, qd0, t0, step0)
     if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((arrays, inputs))):
         return _rollout(model, *arrays, inputs, **static)
     # Called outside jit: compile once per (model, inputs structure, dt, t1, ...) and reuse.
@@ -208,14 +213,14 @@ def _packed(y):
 
 
 def rollout(
-    model, params, y0, tau_fn, *, dt, n_saves, save_every=1, n_sub=1, t0=0.0, solver="rk4",
+    model, params, y0, tau_fn, *, dt, n_saves, save_every=1, n_sub=1, t0=0.0, step0=0, solver="rk4",
     batched=False, scan_stages=False,
 ):  # fmt: skip
     """The rollout engine: every simulation in jaxsoft (`simulate`, `simulate_in_chunks`,
     the fit's segments and open-loop predictions, Monte-Carlo) steps through here.
 
-    From the packed state `y0 = [q, qd]` `(4N,)` at time `t0`, take `n_saves * save_every`
-    steps of `dt` s, each split into `n_sub` sub-steps of the `solver` (a Python int, or a
+    From the packed state `y0 = [q, qd]` `(4N,)` at time `t0 + step0 dt` (`step0`: steps
+    already taken, an integer, may be traced), take `n_saves * save_every` steps of `dt` s, each split into `n_sub` sub-steps of the `solver` (a Python int, or a
     traced integer: one compiled program for any count, forward mode only), with
     generalized forces `tau_fn(t, q, qd)` (see `jaxsoft.inputs`).
 
@@ -225,16 +230,19 @@ def rollout(
 
     One failure policy: after every step the state must satisfy `|y| <= DIVERGENCE_BOUND`
     (which also rejects NaN and inf) and positive section lengths; the first step that
-    does not sets `Status` (`code`, `step`, `time` at its end) and every later state is NaN.
+    does not sets `Status` (`code`, `step` counted from `step0`, `time` at its end) and every
+    later state is NaN.
     Each step is checkpointed (`jax.checkpoint`): reverse mode stores one state per step.
 
-    **Returns:** `(ys, status)`: the packed states `(n_saves + 1, 4N)` at `t0 + i save_every dt`.
+    **Returns:** `(ys, status)`: the packed states `(n_saves + 1, 4N)` at
+    `t0 + (step0 + i save_every) dt`.
     """
     solver_step = SOLVERS[solver]
     dtype = y0.dtype
     n = model.n_sections
     dt = jnp.asarray(dt, dtype)
     t0 = jnp.asarray(t0, dtype)
+    step0 = jnp.asarray(step0, jnp.int32)
     static_sub = isinstance(n_sub, int)
     h = dt / n_sub if static_sub else dt / jnp.asarray(n_sub, jnp.int32).astype(dtype)
     options = {"scan_stages": True} if scan_stages else {}
@@ -245,7 +253,7 @@ def rollout(
     @jax.checkpoint
     def step(carry, k):
         y, code, fail_step = carry
-        t_step = t0 + k.astype(dtype) * dt
+        t_step = t0 + (step0 + k).astype(dtype) * dt
         if static_sub and n_sub == 1:
             y_new = substep(t_step, jnp.asarray(0, jnp.int32), y)
         else:
@@ -258,7 +266,7 @@ def rollout(
         )
         failed_now = (code == OK) & (new_code != OK)
         code = jnp.where(code == OK, new_code, code)
-        fail_step = jnp.where(failed_now, k, fail_step)
+        fail_step = jnp.where(failed_now, step0 + k, fail_step)
         y_new = jax.tree_util.tree_map(lambda v: jnp.where(code == OK, v, jnp.nan), y_new)
         return (y_new, code, fail_step), None
 
@@ -270,11 +278,11 @@ def rollout(
     y_init = [y0[j] for j in range(4 * n)] if batched else y0
     init = (y_init, jnp.asarray(OK, jnp.int32), jnp.asarray(-1, jnp.int32))
     (_, code, fail_step), ys = jax.lax.scan(save_interval, init, jnp.arange(n_saves, dtype=jnp.int32))
-    fail_time = jnp.where(code == OK, jnp.nan, t0 + (fail_step + 1).astype(dtype) * dt)
+    fail_time = jnp.where(code == OK, jnp.nan, t0 + (fail_step + 1).astype(dtype) * dt)  # fail_step is global
     return jnp.concatenate([y0[None], ys]), Status(code, fail_step, fail_time)
 
 
-def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver, batched=False):
+def _rollout(model, params, q0, qd0, t0, step0, inputs, *, dt, t1, save_every, solver, batched=False):
     """`simulate` on checked arguments: the engine, then the saved samples as a `Trajectory`."""
     _, n_saves = _step_count(dt, t1, save_every)
     dtype = q0.dtype
@@ -282,9 +290,10 @@ def _rollout(model, params, q0, qd0, t0, inputs, *, dt, t1, save_every, solver, 
     tau_fn = as_input_function(inputs, n_joints, dt, dtype, t0)
     ys, status = rollout(
         model, params, jnp.concatenate([q0, qd0]), tau_fn, dt=dt, n_saves=n_saves,
-        save_every=save_every, t0=t0, solver=solver, batched=batched,
+        save_every=save_every, t0=t0, step0=step0, solver=solver, batched=batched,
     )  # fmt: skip
-    t = t0 + jnp.arange(n_saves + 1, dtype=dtype) * (jnp.asarray(dt, dtype) * save_every)
+    dt_ = jnp.asarray(dt, dtype)
+    t = t0 + step0.astype(dtype) * dt_ + jnp.arange(n_saves + 1, dtype=dtype) * (dt_ * save_every)
     q, qd = ys[:, :n_joints], ys[:, n_joints:]
     return Trajectory(t=t, q=q, qd=qd, tau=jax.vmap(tau_fn)(t, q, qd), status=status)
 

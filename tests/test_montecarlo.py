@@ -427,3 +427,25 @@ def test_bad_posterior_file_names_the_problem(tmp_path):
     path.write_text(json.dumps({"free": ["kb[2]"], "estimate_log": [0.0], "covariance_log": [[1.0]]}))
     with pytest.raises(ValueError, match="out of range"):
         mc.Posterior.load(path, n_sections=1)
+
+
+def test_horizon_windows_give_the_single_window_result_bitwise(reference, monkeypatch):
+    """The 10 saved intervals run as 10 windows (each continuing the last through
+    `simulate(step0=)`) or as one: the same statistics, failures and stored trajectories."""
+    assert mc.run.window_count(10) == 10 and mc.run.window_count(1000) == 8 and mc.run.window_count(7) == 1
+    monkeypatch.setattr(mc.run, "_WINDOWS", (1, 1))
+    single = js.montecarlo(MODEL, PARAMS, chunk_size=8, **RUN)
+    assert_same_statistics(single, result_arrays(reference[1]))
+    assert single.first_failures == reference[1].first_failures
+
+
+def test_one_long_call_reports_progress_by_window(monkeypatch):
+    """A run that is a single call per device still reports rollouts done, a rate and an
+    ETA while the call runs (after its first windows)."""
+    monkeypatch.setattr(mc.progress, "HEARTBEAT_S", 0.0)
+    seen = []
+    run = RUN | {"n_samples": 16, "batch_size": 16, "t1": 0.4, "save_every": 5}  # 80 saves: 8 windows
+    js.montecarlo(MODEL, PARAMS, **run, progress=seen.append)
+    during = [p for p in seen if p.call_s > 0 and 0 < p.samples_done < 16]
+    assert during and all(np.isfinite(p.rollouts_per_s) and np.isfinite(p.eta_s) for p in during)
+    assert [p.samples_done for p in seen] == sorted(p.samples_done for p in seen)

@@ -19,7 +19,8 @@ class Progress:
     """Passed to the `progress` callback (counts are this process's): after each compiled
     call, after each checkpointed chunk, and every `HEARTBEAT_S` while a call runs.
 
-    `samples_done` counts finished rollouts (those of a resumed run included); `elapsed_s`
+    `samples_done` counts finished rollouts (those of a resumed run included), a running
+    call's by the share of its horizon windows done; `elapsed_s`
     is the time since the run (or resume) began; `rollouts_per_s` the rollouts finished per
     second since then (NaN until the first call, which includes compilation, returns);
     `eta_s` the estimated time to the end (NaN while unknown); `call_s` how long the
@@ -43,25 +44,35 @@ class Meter:
         self.callback, self.n_chunks, self.n_samples, self.clock = callback, n_chunks, n_samples, clock
         self.chunks_done, self.samples_done, self.resumed = chunks_done, samples_done, samples_done
         self.start = self.last_report = self.call_start = clock()
+        self.call_rollouts, self.fraction = 0, 0.0
 
     def _report(self, now):
         if self.callback is None:
             return
         elapsed = now - self.start
-        fresh = self.samples_done - self.resumed
+        running = self.fraction * self.call_rollouts if self.call_start is not None else 0.0
+        fresh = self.samples_done + running - self.resumed
         rate = fresh / elapsed if fresh > 0 and elapsed > 0 else float("nan")
         call_s = now - self.call_start if self.call_start is not None else 0.0
-        eta = max(0.0, (self.n_samples - self.samples_done) / rate - call_s) if rate > 0 else float("nan")
+        eta = max(0.0, (self.n_samples - self.samples_done - running) / rate) if rate > 0 else float("nan")
         self.last_report = now
         self.callback(
             Progress(
-                self.chunks_done, self.n_chunks, self.samples_done, self.n_samples, elapsed, rate, eta, call_s
+                self.chunks_done,
+                self.n_chunks,
+                self.samples_done + int(running),
+                self.n_samples,
+                elapsed,
+                rate,
+                eta,
+                call_s,
             )
         )
 
-    def run(self, fn):
+    def run(self, fn, n_rollouts=0):
         """`fn()`, run in a thread while this one reports at least every `HEARTBEAT_S`: a
-        compiled call's dispatch (and compilation, the first time) and its transfer."""
+        compiled call's dispatch (and compilation, the first time) and its transfer, which
+        finishes `n_rollouts` of this process's rollouts (`advance` tells how far it is)."""
         box = {}
 
         def target():
@@ -71,6 +82,7 @@ class Meter:
                 box["error"] = error
 
         worker = threading.Thread(target=target, name="jaxsoft-montecarlo-call", daemon=True)
+        self.call_rollouts, self.fraction = n_rollouts, 0.0
         self.call_start = self.clock()
         worker.start()
         while worker.is_alive():
@@ -82,6 +94,10 @@ class Meter:
         if "error" in box:
             raise box["error"]
         return box["value"]
+
+    def advance(self, fraction):
+        """The running call has done `fraction` of its horizon (called from its thread)."""
+        self.fraction = fraction
 
     def call_done(self, n_rollouts, report=True):
         """A call returned `n_rollouts` rollouts of this process's chunks (`report`: False

@@ -209,35 +209,88 @@ def _plan(model, n_samples, n_times, dtype, batch_size, chunk_size):
     return RunPlan(n_samples, batch_size, chunk_size, devices, jax.process_index(), jax.process_count())
 
 
-def _compile(model, sampler, plan, *, dt, t1, save_every, store_trajectories):
-    """Step 3: `start(first_unit)`: dispatches the rollouts of units `[first_unit,
-    first_unit + n_devices)`, one unit per device, and returns their `Rollouts` (on the
-    devices, being computed)."""
+# A call's horizon is cut into windows (compiled once, each continuing the last bitwise, see
+# `simulate(step0=)`) so that a long call reports progress: about this many, when the
+# number of saved intervals has a divisor near it.
+_WINDOWS = (8, 64)
 
-    def rollout(index):
+
+def window_count(n_saves):
+    """Windows per horizon: the smallest divisor of `n_saves` in `_WINDOWS`' range, else 1."""
+    return next((w for w in range(_WINDOWS[0], _WINDOWS[1] + 1) if n_saves % w == 0), 1)
+
+
+def _compile(model, sampler, plan, *, dt, t1, save_every, store_trajectories):
+    """Step 3: `start(first_unit, advance)`: runs the rollouts of units `[first_unit,
+    first_unit + n_devices)`, one unit per device, window by window of the horizon
+    (`advance(fraction)` after each), and returns their `Rollouts` (host arrays)."""
+    n_saves = _step_count(dt, t1, save_every)[1]
+    n_windows = window_count(n_saves)
+    window_steps = n_saves // n_windows * save_every
+    n = 2 * model.n_sections
+
+    def window(index, first, y, code, step, time, step0):
         params, q_init, qd_init, inputs = sampler.draw(index)
+        q0, qd0 = jnp.where(first, q_init, y[:n]), jnp.where(first, qd_init, y[n:])
         traj = simulate(
-            model, params, q_init, qd_init, inputs, dt=dt, t1=t1, save_every=save_every, batched=True
-        )
+            model, params, q0, qd0, inputs, dt=dt, t1=window_steps * dt, save_every=save_every,
+            step0=step0, batched=True,
+        )  # fmt: skip
         tip = jax.vmap(lambda q: model.backbone(q, 1.0))(traj.q)
         stored = {"qd": traj.qd, "tau": traj.tau} if store_trajectories else {}
-        status = traj.status
-        return Rollouts(traj.q, tip, status.code, status.step, status.time, params, **stored)
+        status, earlier = traj.status, code != OK  # a failure in an earlier window stays the first
+        code, step, time = (jnp.where(earlier, a, b) for a, b in zip((code, step, time), status))
+        rollouts = Rollouts(traj.q, tip, code, step, time, params, **stored)
+        return rollouts, jnp.concatenate([traj.q[-1], traj.qd[-1]])
 
     sharding = NamedSharding(Mesh(np.array(plan.devices), ("batch",)), PartitionSpec("batch"))
-    call = jax.jit(jax.vmap(rollout), in_shardings=sharding, out_shardings=sharding)
+    call = jax.jit(jax.vmap(window, (0, None, 0, 0, 0, 0, None)), in_shardings=(sharding, None, sharding,
+                   sharding, sharding, sharding, None), out_shardings=sharding)  # fmt: skip
     per_call = plan.n_devices * plan.batch_size
 
-    def start(first_unit):
-        indices = first_unit * plan.batch_size + np.arange(per_call, dtype=np.int32)
-        return call(jax.device_put(indices, sharding))
+    def start(first_unit, advance=lambda fraction: None):
+        indices = jax.device_put(first_unit * plan.batch_size + np.arange(per_call, dtype=np.int32), sharding)
+        dtype = sampler.dtype
+        y = jax.device_put(np.zeros((per_call, 2 * n), dtype), sharding)
+        code, step = (jax.device_put(np.full(per_call, v, np.int32), sharding) for v in (OK, -1))
+        time = jax.device_put(np.full(per_call, np.nan, dtype), sharding)
+        pieces = []
+        for w in range(n_windows):
+            rollouts, y = call(indices, w == 0, y, code, step, time, np.int32(w * window_steps))
+            code, step, time = rollouts.code, rollouts.step, rollouts.time
+            host = jax.tree_util.tree_map(np.asarray, rollouts)
+            pieces.append(host if w == 0 else _later_window(host))
+            advance((w + 1) / n_windows)
+        return _joined(pieces)
 
     return start
 
 
-def _fetch(start, first_unit, meter):
-    """Host copies of the `Rollouts` of the call at `first_unit` (reporting progress meanwhile)."""
-    return meter.run(lambda: jax.tree_util.tree_map(np.asarray, start(first_unit)))
+def _later_window(rollouts):
+    """A later window's `Rollouts` without its first sample (the last of the window before)."""
+    cut = {
+        name: getattr(rollouts, name)[:, 1:]
+        for name in ("q", "tip", "qd", "tau")
+        if getattr(rollouts, name) is not None
+    }
+    return dataclasses.replace(rollouts, **cut)
+
+
+def _joined(pieces):
+    """The `Rollouts` of consecutive windows as one: samples joined in time, the status and
+    params of the last window (which carries the first failure)."""
+    joined = {
+        name: np.concatenate([getattr(p, name) for p in pieces], axis=1)
+        for name in ("q", "tip", "qd", "tau")
+        if getattr(pieces[0], name) is not None
+    }
+    return dataclasses.replace(pieces[-1], **joined)
+
+
+def _fetch(start, first_unit, meter, n_rollouts=0):
+    """The `Rollouts` of the call at `first_unit` (reporting progress meanwhile, its
+    `n_rollouts` of this process's chunks counted by window)."""
+    return meter.run(lambda: start(first_unit, meter.advance), n_rollouts)
 
 
 def _describe(value):
@@ -309,7 +362,12 @@ def _pilot(start, plan, n_bins, meter):
     n_pilot = min(plan.n_samples, max(plan.batch_size, _PILOT_SAMPLES))
     pilot, cached = [], {}
     for call_first in range(0, math.ceil(n_pilot / plan.batch_size), plan.n_devices):
-        rollouts = _fetch(start, call_first, meter)
+        mine = (
+            sum(r.stop - r.start for _, r in plan.units(call_first, planned[call_first]))
+            if call_first in planned
+            else 0
+        )
+        rollouts = _fetch(start, call_first, meter, mine)
         rows = slice(0, min(plan.n_devices * plan.batch_size, n_pilot - call_first * plan.batch_size))
         ok = rollouts.code[rows] == OK
         pilot.append(rollouts.rows(rows).channels()[ok].astype(np.float64))
@@ -328,8 +386,9 @@ def _run_chunks(start, plan, acc, done, cached, folder, meter, t):
         calls, parts = plan.calls(chunk), []
         for call_first in calls:
             fresh = call_first not in cached
-            rollouts = cached.pop(call_first) if not fresh else _fetch(start, call_first, meter)
             units = plan.units(call_first, calls.stop)
+            n_rollouts = sum(r.stop - r.start for _, r in units)
+            rollouts = cached.pop(call_first) if not fresh else _fetch(start, call_first, meter, n_rollouts)
             for unit, rows in units:
                 part = rollouts.rows(rows)
                 index = unit * plan.batch_size + np.arange(rows.stop - rows.start)
@@ -337,7 +396,7 @@ def _run_chunks(start, plan, acc, done, cached, folder, meter, t):
                 if folder is not None and folder.store_trajectories:
                     parts.append((index, part))
             if fresh:
-                meter.call_done(sum(r.stop - r.start for _, r in units), report=call_first != calls[-1])
+                meter.call_done(n_rollouts, report=call_first != calls[-1])
             del rollouts, part  # free this call's host copies before the next call returns
         if parts:
             folder.save_chunk(chunk, parts, t)
