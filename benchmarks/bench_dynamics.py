@@ -3,12 +3,12 @@
 For the 3-section PCC arm (and Paper2007 for reference): microseconds per evaluation,
 single state and vmapped over 1024 states, float32 and float64, against two slower
 formulations of the same dynamics measured in the same run: the generic node-autodiff
-path (`ContinuumModel.acceleration`, forward-mode Jacobians of the node positions) and
+path (`jaxsoft.dynamics.node_acceleration`, forward-mode Jacobians of the node positions) and
 the nested-autodiff Lagrangian (`jaxsoft.dynamics.acceleration_autodiff`, the test
 oracle). The state changes every iteration, so XLA cannot hoist the work out of the
 loop. Prints a table and writes benchmarks/results/dynamics.json.
 
-    python benchmarks/bench_dynamics.py [--quick]
+    python benchmarks/bench_dynamics.py [--quick] [--only "node autodiff"]
 """
 
 from __future__ import annotations
@@ -22,14 +22,13 @@ import sys
 import time
 from pathlib import Path
 
-import jaxsoft  # noqa: F401  (sets XLA's small-loop option before JAX starts)
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+import jaxsoft  # noqa: F401  (sets XLA's small-loop option before JAX starts)
 from jaxsoft import PCC, Paper2007, Params
-from jaxsoft.dynamics import acceleration_autodiff
-from jaxsoft.models.base import ContinuumModel
+from jaxsoft.dynamics import acceleration_autodiff, node_acceleration
 
 TARGETS_US = {"single_float64": 2.5, "vmap1024_per_state": 0.5}
 
@@ -40,7 +39,7 @@ def _implementations(model):
         "closed form, scalar program (batched layout)": lambda p, q, qd, tau: jnp.stack(
             model.acceleration_parts(p, list(q), list(qd), list(tau))
         ),
-        "node autodiff": lambda p, q, qd, tau: ContinuumModel.acceleration(model, p, q, qd, tau),
+        "node autodiff": lambda p, q, qd, tau: node_acceleration(model, p, q, qd, tau),
         "Lagrangian autodiff": lambda p, q, qd, tau: acceleration_autodiff(model, p, q, qd, tau),
     }
 
@@ -48,7 +47,7 @@ def _implementations(model):
 def _loop(accel, params, batch, n_iter):
     def body(carry, _):
         q, qd = carry
-        f = lambda q_, qd_: accel(params, q_, qd_, jnp.zeros_like(q_))  # noqa: E731
+        f = lambda q_, qd_: accel(params, q_, qd_, jnp.zeros_like(q_))
         a = jax.vmap(f)(q, qd) if batch else f(q, qd)
         return (q + 1e-9 * qd, qd + 1e-9 * a), None
 
@@ -77,7 +76,12 @@ def measure(model, accel, dtype, batch, n_iter, repeats):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="fewer iterations, skip the slowest peers in batch")
+    parser.add_argument(
+        "--quick", action="store_true", help="fewer iterations, skip the slowest peers in batch"
+    )
+    parser.add_argument(
+        "--only", help="measure only implementations containing this text (and the closed form)"
+    )
     parser.add_argument("--out", default="benchmarks/results/dynamics.json")
     args = parser.parse_args(argv)
     jax.config.update("jax_enable_x64", True)
@@ -91,37 +95,60 @@ def main(argv=None):
                 continue
             if model.n_nodes is not None and not name.startswith("closed form"):
                 continue
+            if args.only and name != "closed form" and args.only not in name:
+                continue
             for dtype in ("float64", "float32") if model.n_nodes is None else ("float32",):
                 for batch in (0, 1024):
                     if batch and name == "Lagrangian autodiff" and args.quick:
                         continue
-                    iters = n_batch if batch else (n_single // 10 if name == "Lagrangian autodiff" else n_single)
+                    iters = (
+                        n_batch if batch else (n_single // 10 if name == "Lagrangian autodiff" else n_single)
+                    )
                     us, compile_s = measure(model, accel, dtype, batch, iters, repeats)
                     rows.append(
-                        dict(model=label, implementation=name, dtype=dtype,
-                             batch=batch or 1, us_per_eval=us, compile_s=compile_s)
+                        {
+                            "model": label,
+                            "implementation": name,
+                            "dtype": dtype,
+                            "batch": batch or 1,
+                            "us_per_eval": us,
+                            "compile_s": compile_s,
+                        }
                     )
-                    print(f"{rows[-1]['model']:9s} {name:20s} {dtype} batch {batch or 1:5d}: "
-                          f"{us:9.3f} us/eval per state, compile {compile_s:.2f} s", flush=True)
-    base = {(r["model"], r["dtype"], r["batch"]): r["us_per_eval"] for r in rows if r["implementation"] == "closed form"}
+                    print(
+                        f"{rows[-1]['model']:9s} {name:20s} {dtype} batch {batch or 1:5d}: "
+                        f"{us:9.3f} us/eval per state, compile {compile_s:.2f} s",
+                        flush=True,
+                    )
+    base = {
+        (r["model"], r["dtype"], r["batch"]): r["us_per_eval"]
+        for r in rows
+        if r["implementation"] == "closed form"
+    }
     for r in rows:
         r["ratio_to_closed_form"] = r["us_per_eval"] / base[(r["model"], r["dtype"], r["batch"])]
     print("\n| model | implementation | dtype | batch | us per state | x closed form | compile s |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['model']} | {r['implementation']} | {r['dtype']} | {r['batch']} | {r['us_per_eval']:.3f} | "
-              f"{r['ratio_to_closed_form']:.1f} | {r['compile_s']:.2f} |")
-    result = dict(
-        benchmark="dynamics",
-        command=" ".join([sys.executable.split("/")[-1], *sys.argv]),
-        date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        machine=dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count(),
-                     load_average=os.getloadavg()),
-        jax_version=jax.__version__,
-        xla_flags=os.environ.get("XLA_FLAGS", ""),
-        targets_us=TARGETS_US,
-        rows=rows,
-    )
+        print(
+            f"| {r['model']} | {r['implementation']} | {r['dtype']} | {r['batch']} | {r['us_per_eval']:.3f} | "
+            f"{r['ratio_to_closed_form']:.1f} | {r['compile_s']:.2f} |"
+        )
+    result = {
+        "benchmark": "dynamics",
+        "command": " ".join([sys.executable.split("/")[-1], *sys.argv]),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpus": os.cpu_count(),
+            "load_average": os.getloadavg(),
+        },
+        "jax_version": jax.__version__,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "targets_us": TARGETS_US,
+        "rows": rows,
+    }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(result, indent=1))
     print(f"wrote {args.out}")

@@ -11,11 +11,15 @@ with `v_n = J_n qd` and `a_n = Jdot_n qd` (the node acceleration at qdd = 0). Fo
 constant masses this is Newton's law for the nodes. Everything is forward-mode
 autodiff of one vectorised position function: no nested reverse mode, few XLA ops.
 
-`acceleration_autodiff` differentiates the Lagrangian directly: the test oracle.
+`node_dynamics_terms` and `node_acceleration` assemble this for any model, whatever
+closed form it overrides `dynamics_terms` with; `acceleration_autodiff` differentiates
+the Lagrangian directly: the test oracle.
 """
 
 import jax
 import jax.numpy as jnp
+
+from jaxsoft import linalg
 
 
 def node_jacobians(positions, q, qd):
@@ -50,6 +54,28 @@ def coriolis_from_nodes(mu, dmu, J, a, qd):
         force = force + jnp.einsum("n,nci,nc->i", mudot, J, v)
         force = force - 0.5 * jnp.einsum("ni,n->i", dmu, jnp.sum(v * v, axis=-1))
     return force
+
+
+def node_dynamics_terms(model, params, q, qd):
+    """`(M, N)` with `M qdd + N = tau` from the model's nodes: `N = V qd + G + B + E + D qd`.
+
+    **Arguments:** `q`, `qd` shape `(2N,)`. **Returns:** `M` `(2N, 2N)`, `N` `(2N,)`.
+    """
+    J, a = node_jacobians(model.node_positions, q, qd)
+    mu = model.node_masses(params, q)
+    M = mass_matrix_from_nodes(mu, J)
+    B, E = model.elastic_forces(params, q)
+    G = model.generalized_gravity(params, q, mu, J)
+    V = coriolis_from_nodes(mu, model.node_mass_gradient(params, q), J, a, qd)
+    return M, V + G + B + E + params.damping * qd
+
+
+def node_acceleration(model, params, q, qd, tau):
+    """`qdd` by the generic node path (`node_dynamics_terms`), shape `(2N,)`: the reference
+    that closed forms such as `PCC.dynamics_terms` replace."""
+    model.check_params(params, q, qd, tau)
+    M, N = node_dynamics_terms(model, params, q, qd)
+    return linalg.solve_spd(M, tau - N)
 
 
 def acceleration_autodiff(model, params, q, qd, tau):

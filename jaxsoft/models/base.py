@@ -85,7 +85,9 @@ class ContinuumModel:
             raise ValueError(f"{name} got Params for {params.n_sections} sections")
         for x in joint_vectors:
             if jnp.shape(x)[-1:] != (2 * self.n_sections,):
-                raise ValueError(f"{name} expects joint vectors of shape ({2 * self.n_sections},), got {jnp.shape(x)}")
+                raise ValueError(
+                    f"{name} expects joint vectors of shape ({2 * self.n_sections},), got {jnp.shape(x)}"
+                )
 
     # -- energies and forces ----------------------------------------------------
 
@@ -120,14 +122,7 @@ class ContinuumModel:
     def dynamics_terms(self, params, q, qd):
         """`(M, N)` with `M qdd + N = tau`: `N = V qd + G + B + E + D qd`."""
         self.check_params(params, q, qd)
-        J, a = dynamics.node_jacobians(self.node_positions, q, qd)
-        mu = self.node_masses(params, q)
-        dmu = self.node_mass_gradient(params, q)
-        M = dynamics.mass_matrix_from_nodes(mu, J)
-        B, E = self.elastic_forces(params, q)
-        G = self.generalized_gravity(params, q, mu, J)
-        N = dynamics.coriolis_from_nodes(mu, dmu, J, a, qd) + G + B + E + params.damping * qd
-        return M, N
+        return dynamics.node_dynamics_terms(self, params, q, qd)
 
     def acceleration(self, params, q, qd, tau):
         """`qdd` solving `M qdd + V qd + G + B + E + D qd = tau`, shape `(2N,)`."""
@@ -156,4 +151,3 @@ class ContinuumModel:
 
     def node_mass_gradient(self, params, q):
         """`d mu / dq`, or None where node masses do not depend on q."""
-        return None
