@@ -3,10 +3,11 @@
 For the 3-section PCC arm (and Paper2007 for reference): microseconds per evaluation,
 single state and vmapped over 1024 states, float32 and float64, against two slower
 formulations of the same dynamics measured in the same run: the generic node-autodiff
-path (`jaxsoft.dynamics.node_acceleration`, forward-mode Jacobians of the node positions) and
-the nested-autodiff Lagrangian (`jaxsoft.dynamics.acceleration_autodiff`, the test
-oracle). The state changes every iteration, so XLA cannot hoist the work out of the
-loop. Prints a table and writes benchmarks/results/dynamics.json.
+path (`jaxsoft.dynamics.node_acceleration`, forward-mode Jacobians of the node
+positions) and the nested-autodiff Lagrangian (`jaxsoft.dynamics.acceleration_autodiff`,
+the test oracle); and the closed form's `jax.grad` (one forward and one reverse pass,
+what limits gradients through rollouts). The state changes every iteration, so XLA
+cannot hoist the work out of the loop. Prints a table and writes benchmarks/results/dynamics.json.
 
     python benchmarks/bench_dynamics.py [--quick] [--only "node autodiff"]
 """
@@ -40,6 +41,10 @@ def _implementations(model):
             model.acceleration_parts(p, list(q), list(qd), list(tau))
         ),
         "node autodiff": lambda p, q, qd, tau: node_acceleration(model, p, q, qd, tau),
+        # What limits gradients through rollouts: one forward plus one reverse pass.
+        "closed form, jax.grad (forward + reverse)": lambda p, q, qd, tau: jax.grad(
+            lambda q_: jnp.sum(qd * model.acceleration(p, q_, qd, tau))
+        )(q),
         "Lagrangian autodiff": lambda p, q, qd, tau: acceleration_autodiff(model, p, q, qd, tau),
     }
 
