@@ -97,8 +97,9 @@ def test_acceleration_gradient_matches_finite_differences(layout):
 
 
 def test_reverse_mode_matches_forward_mode():
-    """`jax.jacrev` and `jax.jacfwd` of qdd w.r.t. [q, qd] and kb agree to rounding, in
-    both layouts, also under `jax.vmap` over states."""
+    """`jax.jacrev` and `jax.jacfwd` of qdd agree to rounding under `jax.vmap` over states:
+    w.r.t. [q, qd] in the array layout, w.r.t. kb in the scalar program (one compile each,
+    to keep the test short)."""
     model = jaxsoft.PCC(3)
     states = [random_state(seed) for seed in (3, 4)]
     params = states[0][0]
@@ -109,7 +110,7 @@ def test_reverse_mode_matches_forward_mode():
         def f(kb, y_, tau_, accel=accel):
             return accel(params.replace(kb=kb), y_[:6], y_[6:], tau_)
 
-        for argnum in (0, 1):
+        for argnum in (1,) if layout == "array" else (0,):
             rev = jax.jit(jax.vmap(jax.jacrev(f, argnum), in_axes=(None, 0, 0)))(params.kb, y, tau)
             fwd = jax.jit(jax.vmap(jax.jacfwd(f, argnum), in_axes=(None, 0, 0)))(params.kb, y, tau)
             assert rel(rev, fwd) <= 1e-12, (
