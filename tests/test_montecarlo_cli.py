@@ -122,15 +122,7 @@ def test_failed_rollouts_exit_1_with_first_failures_and_a_dt_hint(tmp_path, caps
 
 
 def test_quiet_run_prints_no_progress(tmp_path, capsys):
-    import argparse
-
-    from jaxsoft.commands import montecarlo as command
-
     config = tmp_path / "mc.toml"
     config.write_text(RUN_FILE)
-    args = argparse.Namespace(
-        config=str(config), samples=8, out=str(tmp_path / "out"), resume=False, force=False, distributed=False,
-        coordinator=None, num_processes=None, process_id=None, allow_failures=False, quiet=True,
-    )  # fmt: skip
-    assert command.run(args) == 0
+    assert main(["montecarlo", str(config), "--samples", "8", "--out", str(tmp_path / "out"), "--quiet"]) == 0
     assert capsys.readouterr().err == ""

@@ -13,7 +13,7 @@ def dt_hint(model, params, q0, dt, nonfinite, where="at q0"):
     when a rollout diverged (`nonfinite`); else `""`. `where` names the state in the hint."""
     import jax.numpy as jnp
 
-    from jaxsoft.integrate import fastest_mode_and_rate
+    from jaxsoft.models.analysis import fastest_mode_and_rate
 
     omega = max(float(r) for r in fastest_mode_and_rate(model, params, jnp.asarray(q0)))
     if dt * omega <= _UNSTABLE_OMEGA_DT and not nonfinite:

@@ -292,7 +292,7 @@ def run(args) -> int:
     from jaxsoft import io, plot
     from jaxsoft.control import tracking_error
     from jaxsoft.integrate import NONFINITE, simulate_in_chunks
-    from jaxsoft.models.analysis import fastest_mode_and_rate
+    from jaxsoft.commands.hints import dt_hint
     from jaxsoft.params import _FIELDS
 
     config_path = Path(args.config)
@@ -326,13 +326,6 @@ def run(args) -> int:
     print(f"simulate: wrote {out / LOG_NAME} (+ .json) and {len(outputs) - 2} plots in {out}")
     if traj.ok:
         return 0
-    omega = max(float(r) for r in fastest_mode_and_rate(model, params, spec["q0"]))
-    hint = ""
-    if runargs["dt"] * omega > 2.0 or int(traj.status.code) == NONFINITE:
-        # RK4 is stable for omega dt below about 2.8; 0.5 keeps it accurate.
-        hint = (
-            f"; the fastest mode (or damping rate) at q0 is omega = {omega:.4g} 1/s, omega dt = {runargs['dt'] * omega:.3g}: "
-            f"try a smaller dt (<= {0.5 / omega:.3g} s)"
-        )
+    hint = dt_hint(model, params, spec["q0"], runargs["dt"], int(traj.status.code) == NONFINITE)
     print(f"simulate: rollout {traj.message()}{hint} (samples after the failure are NaN)", file=sys.stderr)
     return 1
