@@ -290,9 +290,9 @@ def run(args) -> int:
     import numpy as np
 
     from jaxsoft import io, plot
+    from jaxsoft.commands.hints import dt_hint
     from jaxsoft.control import tracking_error
     from jaxsoft.integrate import NONFINITE, simulate_in_chunks
-    from jaxsoft.commands.hints import dt_hint
     from jaxsoft.params import _FIELDS
 
     config_path = Path(args.config)
