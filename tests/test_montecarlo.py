@@ -440,12 +440,18 @@ def test_horizon_windows_give_the_single_window_result_bitwise(reference, monkey
 
 
 def test_one_long_call_reports_progress_by_window(monkeypatch):
-    """A run that is a single call per device still reports rollouts done, a rate and an
-    ETA while the call runs (after its first windows)."""
-    monkeypatch.setattr(mc.progress, "HEARTBEAT_S", 0.0)
-    seen = []
+    """A run that is a single call per device advances the meter window by window, and the
+    meter then reports rollouts done, a rate and an ETA while the call runs."""
+    fractions = []
+    advance = mc.progress.Meter.advance
+    monkeypatch.setattr(mc.progress.Meter, "advance", lambda self, f: fractions.append(f) or advance(self, f))
     run = RUN | {"n_samples": 16, "batch_size": 16, "t1": 0.4, "save_every": 5}  # 80 saves: 8 windows
-    js.montecarlo(MODEL, PARAMS, **run, progress=seen.append)
-    during = [p for p in seen if p.call_s > 0 and 0 < p.samples_done < 16]
-    assert during and all(np.isfinite(p.rollouts_per_s) and np.isfinite(p.eta_s) for p in during)
+    js.montecarlo(MODEL, PARAMS, **run)
+    assert fractions == [(k + 1) / 8 for k in range(8)]
+    monkeypatch.setattr(mc.progress, "HEARTBEAT_S", 0.05)
+    seen = []
+    meter = mc.progress.Meter(seen.append, n_chunks=1, n_samples=16)
+    meter.run(lambda: (time.sleep(0.1), meter.advance(0.5), time.sleep(0.3)), n_rollouts=16)
+    during = [p for p in seen if p.samples_done == 8]
+    assert during and all(np.isfinite(p.rollouts_per_s) and p.eta_s > 0 for p in during)
     assert [p.samples_done for p in seen] == sorted(p.samples_done for p in seen)
