@@ -14,6 +14,10 @@ HEARTBEAT_S = 2.0
 _POLL_S = 0.05
 
 
+class Stopped(Exception):
+    """Raised in a running call's thread when the run is interrupted."""
+
+
 @dataclasses.dataclass(frozen=True)
 class Progress:
     """Passed to the `progress` callback (counts are this process's): after each compiled
@@ -44,7 +48,7 @@ class Meter:
         self.callback, self.n_chunks, self.n_samples, self.clock = callback, n_chunks, n_samples, clock
         self.chunks_done, self.samples_done, self.resumed = chunks_done, samples_done, samples_done
         self.start = self.last_report = self.call_start = clock()
-        self.call_rollouts, self.fraction = 0, 0.0
+        self.call_rollouts, self.fraction, self.stopping = 0, 0.0, False
 
     def _report(self, now):
         if self.callback is None:
@@ -82,21 +86,31 @@ class Meter:
                 box["error"] = error
 
         worker = threading.Thread(target=target, name="jaxsoft-montecarlo-call", daemon=True)
-        self.call_rollouts, self.fraction = n_rollouts, 0.0
+        self.call_rollouts, self.fraction, self.stopping = n_rollouts, 0.0, False
         self.call_start = self.clock()
         worker.start()
-        while worker.is_alive():
-            worker.join(_POLL_S)
-            now = self.clock()
-            if worker.is_alive() and now - self.last_report >= HEARTBEAT_S:
-                self._report(now)
+        try:
+            while worker.is_alive():
+                worker.join(_POLL_S)
+                now = self.clock()
+                if worker.is_alive() and now - self.last_report >= HEARTBEAT_S:
+                    self._report(now)
+        except BaseException:
+            # An interrupt: the call stops at its next window (`advance`); wait for the one
+            # running, so that no compiled call outlives the interpreter.
+            self.stopping = True
+            worker.join()
+            raise
         self.call_start = None
         if "error" in box:
             raise box["error"]
         return box["value"]
 
     def advance(self, fraction):
-        """The running call has done `fraction` of its horizon (called from its thread)."""
+        """The running call has done `fraction` of its horizon (called from its thread,
+        between windows); raises `Stopped` once the run is being interrupted."""
+        if self.stopping:
+            raise Stopped("the Monte-Carlo call was stopped between windows")
         self.fraction = fraction
 
     def call_done(self, n_rollouts, report=True):
