@@ -13,6 +13,7 @@ import argparse
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -40,6 +41,13 @@ def main(argv=None):
     free = tuple(args.free.split(","))
     start = true.replace(**{name: 1.5 * np.asarray(getattr(true, name)) for name in free})
     rows = []
+    out = {
+        "command": "python benchmarks/bench_solvers.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "machine": platform.platform(), "cpus": os.cpu_count(), "jax": jax.__version__,
+        "date": time.strftime("%Y-%m-%d %H:%M"), "load_average": os.getloadavg(),
+        "free": free, "free_states": args.free_states, "rows": rows,
+    }  # fmt: skip
+    path = ROOT / "benchmarks/results/solvers.json"
     for name in args.solvers.split(","):
         solver = {"solver": "lm"} if name == "lm" else {"solver": "optax", "optimizer": name}
         begin = time.perf_counter()
@@ -61,14 +69,7 @@ def main(argv=None):
                      "converged": bool(result.converged)})  # fmt: skip
         print(f"{name:<8}{result.iterations:>6} it {seconds:8.1f} s  max rel. error {error:9.2e}  "
               f"truth in 95 % CI: {inside}  cost {result.history[-1]:.6g}", flush=True)  # fmt: skip
-    out = {
-        "command": "python benchmarks/bench_solvers.py " + " ".join(argv or []),
-        "machine": platform.platform(), "cpus": os.cpu_count(), "jax": jax.__version__,
-        "date": time.strftime("%Y-%m-%d %H:%M"), "load_average": os.getloadavg(),
-        "free": free, "free_states": args.free_states, "rows": rows,
-    }  # fmt: skip
-    path = ROOT / "benchmarks/results/solvers.json"
-    path.write_text(json.dumps(out, indent=2))
+        path.write_text(json.dumps(out | {"load_average_end": os.getloadavg()}, indent=2))  # after each row
     print(f"wrote {path}")
 
 
