@@ -11,7 +11,7 @@ import threading
 from importlib import metadata
 from pathlib import Path
 
-from jaxsoft.commands._progress import Progress
+from jaxsoft.commands._progress import PENDING, Progress
 
 # Subcommand name -> module in jaxsoft.commands defining `register(subparsers)`.
 COMMANDS = ("simulate", "identify", "predict", "montecarlo")
@@ -47,8 +47,12 @@ class Terminated(BaseException):
     """Raised in the main thread on SIGTERM, as KeyboardInterrupt is on SIGINT."""
 
 
-def _raise_terminated(signum, frame):
-    raise Terminated
+def _raise_for(signum, frame):
+    """The handler of SIGINT and SIGTERM: raise `KeyboardInterrupt` / `Terminated`, and keep
+    it in `PENDING`, so that the next progress line raises it again if it was swallowed."""
+    stop = KeyboardInterrupt if signum == signal.SIGINT else Terminated
+    PENDING.append(stop)
+    raise stop
 
 
 # Exit codes of a run stopped by a signal: 128 + the signal number, as shells report.
@@ -78,7 +82,8 @@ def main(argv=None) -> int:
     use_compilation_cache()
     args.progress = Progress(quiet=getattr(args, "quiet", False))
     in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _raise_terminated) if in_main_thread else None
+    signals = (signal.SIGINT, signal.SIGTERM)
+    previous = [signal.signal(sig, _raise_for) for sig in signals] if in_main_thread else None
     try:
         return int(args.run(args) or 0)
     except (ValueError, FileNotFoundError, FileExistsError, PermissionError) as error:
@@ -94,7 +99,9 @@ def main(argv=None) -> int:
         return INTERRUPT_CODES[type(stop)]
     finally:
         if in_main_thread:
-            signal.signal(signal.SIGTERM, previous)
+            for sig, handler in zip(signals, previous):
+                signal.signal(sig, handler)
+            PENDING.clear()
 
 
 if __name__ == "__main__":

@@ -272,3 +272,20 @@ def test_interrupting_montecarlo_keeps_the_checkpoint_and_resumes(tmp_path, sig,
         )  # fmt: skip
         assert done.returncode == 0, done.stderr
         assert json.loads((tmp_path / "out" / "summary.json").read_text())["n_ok"] == 1024
+
+
+def test_a_swallowed_interrupt_stops_at_the_next_progress_line():
+    """Python drops an exception raised inside a garbage-collector callback (the signal can
+    land there): the signal is kept, and the next progress line raises it again."""
+    from jaxsoft import cli
+    from jaxsoft.commands import _progress
+
+    try:
+        cli._raise_for(signal.SIGTERM, None)
+    except cli.Terminated:
+        pass  # swallowed
+    try:
+        with pytest.raises(cli.Terminated):
+            _progress.Progress(quiet=True)("the next stage")
+    finally:
+        _progress.PENDING.clear()

@@ -5,6 +5,16 @@ from __future__ import annotations
 import sys
 import time
 
+# Signals the command was sent (the exception each raised), kept in case the exception was
+# swallowed where Python cannot propagate it (e.g. inside a garbage-collector callback).
+PENDING = []
+
+
+def stop_if_signalled():
+    """Raise again the exception of a signal received earlier (see `PENDING`)."""
+    if PENDING:
+        raise PENDING[0]()
+
 
 class Progress:
     """`progress("compiling")` prints `[   1.2 s] compiling` to stderr (seconds since the
@@ -19,5 +29,6 @@ class Progress:
         return time.perf_counter() - self._start
 
     def __call__(self, message):
+        stop_if_signalled()
         if not self.quiet:
             print(f"[{self.elapsed():7.1f} s] {message}", file=self._stream or sys.stderr, flush=True)

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 from jaxsoft.commands._common import common_arguments
+from jaxsoft.commands._progress import stop_if_signalled
 from jaxsoft.mc.config import SCHEMA
 from jaxsoft.outputs import check_output_folder
 
@@ -74,6 +75,7 @@ class ProgressBar:
         self.stream, self.width, self.length = stream or sys.stderr, width, 0
 
     def __call__(self, info):
+        stop_if_signalled()
         filled = int(self.width * info.samples_done / max(info.n_samples, 1))
         rate = f"{info.rollouts_per_s:9.1f}" if math.isfinite(info.rollouts_per_s) else "        ?"
         eta = f"{info.eta_s:6.0f} s" if math.isfinite(info.eta_s) else "     ?"
