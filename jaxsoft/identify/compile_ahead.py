@@ -55,12 +55,12 @@ def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_
     blocks of `spread` (the problem as `gauss_newton.evaluator` calls it; job `"blocks"`),
     the probe of `output_error.substeps` (`"probe"`) and the open loops of `logs`
     (`"open_loop"` + log length) and, for `initial="fit"`, the fit of their initial states
-    (`"fit_state"`). `log_params` `(P,)`, `states` `(S, 4N)` as placed for the
-    later calls: only their shapes, dtypes and shardings matter."""
-    # Shapes only (no device placement), like the host arrays of the later calls; the
-    # segments and states keep their sharding.
+    (`"fit_state"`). `log_params` `(P,)` (only its shape and dtype matter) and `states`
+    `(S, 4N)` as placed for the later calls."""
+    # Host values become shapes only, like the host arrays of the later calls; the problem and
+    # the states go as they are, since their arrays' placement is part of the cache key.
     abstract = functools.partial(jax.eval_shape, lambda *x: x)
-    on_devices, log_params, states = abstract(dataclasses.replace(spread, n_sub=1), log_params, states)
+    on_devices, (log_params,) = dataclasses.replace(spread, n_sub=1), abstract(log_params)
     # The longest compile first; the sub-step count is a runtime value, any one serves.
     ahead.submit("blocks", gauss_newton.normal_equations, on_devices, method, log_params, states, np.int32(1))
     (params,) = abstract(spread.free.unpack(np.zeros(log_params.shape, log_params.dtype), spread.base))

@@ -118,18 +118,25 @@ def evaluator(problem, spread, place, method):
 
 
 def damped_gauss_newton(residual, y0, iterations):
-    """`iterations` Gauss-Newton steps on `y` `(Y,)` for `residual(y)` (forward-mode
-    Jacobian, a tiny Levenberg damping); a step that does not lower `|r|^2` is not taken."""
+    """`iterations` Gauss-Newton steps on `y` `(Y,)` for `residual(y)`, with a tiny
+    Levenberg damping and forward-difference Jacobians (one vmapped batch of `Y + 1`
+    evaluations per step: one copy of the rollout in the program, which compiles about as
+    fast as a plain rollout). **Returns:** the best point seen (lowest `|r|^2`)."""
 
-    def step(y, _):
-        r, jac = residual(y), jax.jacfwd(residual)(y)
+    def step(carry, _):
+        y, best, best_cost = carry
+        r, jac = _value_and_jacobian(residual, y, "fd")
+        cost = jnp.sum(r**2)
+        better = cost < best_cost  # NaN (a failed rollout) is never better
+        best, best_cost = jnp.where(better, y, best), jnp.where(better, cost, best_cost)
         H = jac.T @ jac
         H = H + 1e-9 * jnp.trace(H) / H.shape[0] * jnp.eye(H.shape[0], dtype=H.dtype)
         y_new = y - jnp.linalg.solve(H, jac.T @ r)
-        better = jnp.sum(residual(y_new) ** 2) < jnp.sum(r**2)
-        return jnp.where(better, y_new, y), None
+        return (jnp.where(jnp.all(jnp.isfinite(y_new)), y_new, best), best, best_cost), None
 
-    return jax.lax.scan(step, y0, None, length=iterations)[0]
+    # The last step's point is not evaluated: one more iteration than steps wanted.
+    (_, best, _), _ = jax.lax.scan(step, (y0, y0, jnp.inf), None, length=iterations + 1)
+    return best
 
 
 def refit_states(problem, log_params, states, iterations=3):
