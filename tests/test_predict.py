@@ -41,17 +41,16 @@ def test_predicting_with_the_truth_matches_the_log_to_its_noise(log):
 
 def test_rest_start_has_no_invented_velocity():
     """A log that starts at rest: `initial="rest"` takes zero velocity, `"log"` the smoothed
-    estimate of noisy samples (not zero), `"fit"` a state fitted to the first samples."""
+    estimate of noisy samples (not zero). (The held samples are not an equilibrium of the
+    model, so a fitted state is not compared here; see the prediction test above.)"""
     t, q, tau = clean_log()
     rest = np.concatenate([np.full((50, 2), q[0]), q[:-50]])  # held still for 1 s, then moving
     tau = np.concatenate([np.full((50, 2), tau[0]), tau[:-50]])
     still = Log(t=t, q=rest + np.random.default_rng(0).normal(size=q.shape) * 1e-3 * np.std(q, 0),
                 tau=tau, qd=None, meta={"section_mass_kg": [0.4]}, source="still")  # fmt: skip
-    states = {kind: predict(TRUE, [still], model=MODEL, initial=kind)[0].initial_state for kind in ("rest", "log", "fit")}
+    states = {kind: predict(TRUE, [still], model=MODEL, initial=kind)[0].initial_state for kind in ("rest", "log")}
     assert np.all(states["rest"][2:] == 0) and np.all(states["rest"][:2] == still.q[0])
     assert np.all(np.abs(states["log"][2:]) > 0)
-    fitted_error = np.abs(states["fit"][:2] - rest[0])
-    assert np.all(fitted_error < np.abs(still.q[0] - rest[0]) + 3e-3 * np.std(q, 0))
 
 
 def test_channel_without_motion_is_flagged_not_scored(log):
