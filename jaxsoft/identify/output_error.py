@@ -76,12 +76,6 @@ def substeps(model, params, logs, omega_dt=0.5, n_probe=8):
 _probe = jax.jit(fastest_mode_and_rate, static_argnums=0)  # one compile per model and dtype
 
 
-def simulate_log(model, params, log, n_sub, window_s=0.05):
-    """Open-loop prediction of a whole log from its smoothed initial state: `(q (T, 2N), status)`."""
-    q, status = open_loop(model, params, *open_loop_arguments(log, n_sub, window_s))
-    return np.asarray(q), status
-
-
 def open_loop_arguments(log, n_sub, window_s=0.05):
     """`(y0, tau, dt, n_sub)` of `open_loop` for a whole log."""
     seg = make_segments([log], log.t.shape[0], [np.ones(log.q.shape[1])], window_s)
