@@ -2,7 +2,7 @@
 
 `[model]`: `kind = "pcc" | "paper2007"`, `n_sections = 3`.
 `[params]`: `preset = "soft_arm" | "paper2007"` (with `total_mass`, kg), and/or the
-`Params` fields (mass, kb, ke, rest_length, damping, gravity; SI units), which override
+`Params` fields (mass, kb, ke, rest_length, damping, gravity, rayleigh, loss_time; SI units), which override
 the preset and any values read from a `params_file`. The schemas (`MODEL`, `PARAMS`,
 `jaxsoft.schema`) check every key; errors are `ConfigError`s (`ValueError`s) naming the
 file, table and key.
@@ -38,6 +38,8 @@ FIELDS = {
     "rest_length": ("N", "m", POSITIVE),
     "damping": ("2N", "N s/m for lengths, N m^2 s for curvatures", NON_NEGATIVE),
     "gravity": (None, "m/s^2", Number()),
+    "rayleigh": (None, "1/s (mass-proportional damping)", NON_NEGATIVE),
+    "loss_time": ("2N", "s (Kelvin-Voigt loss times: extension, then bending)", NON_NEGATIVE),
 }
 
 
@@ -45,7 +47,7 @@ def field_spec(name, doc, **kwargs):
     """The spec of a `Params` field's value: a number for gravity, else (N,) or (2N,)."""
     size, unit, entries = FIELDS[name]
     if size is None:
-        return Number(doc, unit, **kwargs)
+        return dataclasses.replace(entries, doc=doc, unit=unit, **kwargs)
     return Vector(doc, unit, size=size, range=entries, **kwargs)
 
 

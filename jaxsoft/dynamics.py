@@ -57,7 +57,7 @@ def coriolis_from_nodes(mu, dmu, J, a, qd):
 
 
 def node_dynamics_terms(model, params, q, qd):
-    """`(M, N)` with `M qdd + N = tau` from the model's nodes: `N = V qd + G + B + E + D qd`.
+    """`(M, N)` with `M qdd + N = tau` from the model's nodes: `N = V qd + G + B + E + D(q) qd`.
 
     **Arguments:** `q`, `qd` shape `(2N,)`. **Returns:** `M` `(2N, 2N)`, `N` `(2N,)`.
     """
@@ -67,7 +67,7 @@ def node_dynamics_terms(model, params, q, qd):
     B, E = model.elastic_forces(params, q)
     G = model.generalized_gravity(params, q, mu, J)
     V = coriolis_from_nodes(mu, model.node_mass_gradient(params, q), J, a, qd)
-    return M, V + G + B + E + params.damping * qd
+    return M, V + G + B + E + model.damping_matrix(params, q, M) @ qd
 
 
 def node_acceleration(model, params, q, qd, tau):
@@ -88,8 +88,14 @@ def acceleration_autodiff(model, params, q, qd, tau):
     def lagrangian(q_, qd_):
         return model.kinetic_energy(params, q_, qd_) - model.potential_energy(params, q_)
 
+    def elastic(q_):
+        terms = model.energy_terms(params, q_)
+        return terms.bending + terms.extension
+
     dL_dq = jax.grad(lagrangian, 0)(q, qd)
     M = jax.hessian(lagrangian, 1)(q, qd)
     mixed = jax.jacfwd(jax.grad(lagrangian, 1), 0)(q, qd)
-    rhs = tau - params.damping * qd + dL_dq - mixed @ qd
+    # Dissipation from its definition: viscous, Kelvin-Voigt on the elastic Hessian, Rayleigh on M.
+    material = params.loss_time * jnp.diag(jax.hessian(elastic)(q))
+    rhs = tau - (params.damping + material) * qd - params.rayleigh * M @ qd + dL_dq - mixed @ qd
     return jnp.linalg.solve(M, rhs)

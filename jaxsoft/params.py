@@ -9,6 +9,11 @@ Units (SI):
 - `damping`: viscous coefficient per joint, shape `(2N,)`: N s/m for lengths,
   N m^2 s for curvatures.
 - `gravity`: m/s^2, scalar, acting along -z.
+- `rayleigh`: mass-proportional (Rayleigh) damping `alpha`, 1/s, scalar: a force `alpha M(q) qd`.
+- `loss_time`: Kelvin-Voigt (material) loss time constants, s, shape `(2N,)`: extension then
+  bending of each section, the stress `E (eps + loss_time deps/dt)` (docs/dissipation.md).
+
+The three dissipation fields add up; `rayleigh` and `loss_time` default to 0.
 """
 
 from __future__ import annotations
@@ -19,9 +24,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-_FIELDS = ("mass", "kb", "ke", "rest_length", "damping", "gravity")
-# Entries of each field per section (`gravity` is one scalar): the one place that says so.
-_PER_SECTION = {"mass": 1, "kb": 1, "ke": 1, "rest_length": 1, "damping": 2}
+_FIELDS = ("mass", "kb", "ke", "rest_length", "damping", "gravity", "rayleigh", "loss_time")
+# Entries of each field per section (`gravity` and `rayleigh` are scalars): the one place that says so.
+_PER_SECTION = {"mass": 1, "kb": 1, "ke": 1, "rest_length": 1, "damping": 2, "loss_time": 2}
+SCALARS = ("gravity", "rayleigh")
+DISSIPATION = ("damping", "rayleigh", "loss_time")  # the dissipation fields, in this order
 
 PAPER_REST_LENGTH = (0.35, 0.35, 0.40)
 
@@ -34,8 +41,8 @@ def _is_concrete(x):
 class Params:
     """Physical parameters of an N-section arm (a pytree of arrays).
 
-    `Params(mass, kb, ke, rest_length, damping=0.0, gravity=9.81)`: scalars are
-    broadcast to every section (or joint, for `damping`). Construction checks shapes
+    `Params(mass, kb, ke, rest_length, damping=0.0, gravity=9.81, rayleigh=0.0, loss_time=0.0)`:
+    scalars are broadcast to every section (or joint, for `damping` and `loss_time`). Construction checks shapes
     and, for concrete values, that masses, stiffnesses and lengths are positive and
     damping non-negative, raising `ValueError` otherwise. JAX's own tree operations
     bypass these checks, so the class works under `jit`, `vmap` and `grad`.
@@ -47,12 +54,14 @@ class Params:
     rest_length: jax.Array
     damping: jax.Array
     gravity: jax.Array
+    rayleigh: jax.Array
+    loss_time: jax.Array
 
-    def __init__(self, mass, kb, ke, rest_length, damping=0.0, gravity=9.81):
+    def __init__(self, mass, kb, ke, rest_length, damping=0.0, gravity=9.81, rayleigh=0.0, loss_time=0.0):
         n = _infer_sections(mass=mass, kb=kb, ke=ke, rest_length=rest_length)
-        given = dict(mass=mass, kb=kb, ke=ke, rest_length=rest_length, damping=damping)
-        values = {name: _per(value, (field_size(name, n),), name) for name, value in given.items()}
-        values["gravity"] = _per(gravity, (), "gravity")
+        given = dict(mass=mass, kb=kb, ke=ke, rest_length=rest_length, damping=damping, gravity=gravity,
+                     rayleigh=rayleigh, loss_time=loss_time)  # fmt: skip
+        values = {name: _per(value, field_shape(name, n), name) for name, value in given.items()}
         _check_values(values)
         for name, value in values.items():
             object.__setattr__(self, name, value)
@@ -96,10 +105,16 @@ class Params:
 
 
 def field_size(name, n_sections):
-    """Entries of the `Params` field `name` for `n_sections` sections (2N for `damping`)."""
-    if name == "gravity":
+    """Entries of the `Params` field `name` for `n_sections` sections (2N for `damping` and
+    `loss_time`, 1 for the scalars)."""
+    if name in SCALARS:
         return 1
     return _PER_SECTION[name] * n_sections
+
+
+def field_shape(name, n_sections):
+    """Array shape of the field: `()` for the scalars, else `(field_size,)`."""
+    return () if name in SCALARS else (field_size(name, n_sections),)
 
 
 def _paper_rest_length(n_sections):
@@ -140,6 +155,8 @@ def _check_values(values):
         "rest_length": "positive",
         "damping": "non-negative",
         "gravity": "finite",
+        "rayleigh": "non-negative",
+        "loss_time": "non-negative",
     }
     for name, rule in rules.items():
         value = values[name]

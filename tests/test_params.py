@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 import jaxsoft
 from jaxsoft import Params
+from jaxsoft.params import _FIELDS
 
 REST = [0.35, 0.35, 0.40]
 VALID = {"mass": [0.3, 0.3, 0.4], "kb": [0.01, 0.02, 0.03], "ke": [10.0, 11.0, 12.0], "rest_length": REST}
@@ -151,10 +152,10 @@ def test_jit_vmap_grad_over_params():
     kbs = jnp.asarray([[0.01, 0.02, 0.03], [0.1, 0.2, 0.3]])
     leaves = [
         kbs if name == "kb" else getattr(p, name)
-        for name in ("mass", "kb", "ke", "rest_length", "damping", "gravity")
+        for name in _FIELDS
     ]
     kb_batched = jax.tree_util.tree_unflatten(treedef, leaves)
-    spec = jax.tree_util.tree_unflatten(treedef, [None, 0, None, None, None, None])
+    spec = jax.tree_util.tree_unflatten(treedef, [0 if name == "kb" else None for name in _FIELDS])
     out = jax.vmap(energy, in_axes=(spec,))(kb_batched)
     np.testing.assert_allclose(out, [energy(p.replace(kb=k)) for k in kbs], rtol=1e-14)
 

@@ -17,6 +17,7 @@ import pytest
 from jaxsoft import Params
 from jaxsoft.mc import Fixed, LogNormal, Normal, PerSample, Posterior, Uniform
 from jaxsoft.mc.sampling import distribution, draw_sample, normalize_inputs, normalize_param_dists
+from jaxsoft.params import _FIELDS
 
 # -- sampling: sample i is drawn from fold_in(key(seed), i), each quantity with a fixed tag --
 
@@ -183,7 +184,7 @@ def test_posterior_file_labels_expand_and_the_estimate_comes_from_the_fields(tmp
     np.testing.assert_allclose(posterior.estimate_log, np.log([0.5, 0.25, 50.0]))
     np.testing.assert_array_equal(posterior.params.kb, [0.05])
     out = posterior.sample(jax.random.key(0), MC_PARAMS, jnp.float64)
-    assert set(out) == {"mass", "kb", "ke", "rest_length", "damping", "gravity"}
+    assert set(out) == set(_FIELDS)  # every Params field
     np.testing.assert_array_equal(out["rest_length"], [0.3])  # from the file, not the run's base
 
 

@@ -3,14 +3,16 @@ metrics and plots. The job file's layout is `SCHEMA` (`jaxsoft identify --help-c
 
 from __future__ import annotations
 
+import itertools
 import sys
 from pathlib import Path
 
 import numpy as np
 
 from jaxsoft.commands._common import common_arguments
-from jaxsoft.config import NON_NEGATIVE, POSITIVE, field_spec
+from jaxsoft.config import FIELDS, NON_NEGATIVE, POSITIVE, field_spec
 from jaxsoft.identify.parameterization import FITTABLE
+from jaxsoft.identify.selection import MODELS as DAMPING_MODELS
 from jaxsoft.outputs import check_output_folder
 from jaxsoft.schema import (
     Choice,
@@ -27,8 +29,12 @@ from jaxsoft.schema import (
 )
 
 DEFAULT_FREE = ["kb", "ke", "rest_length", "damping"]
+# Every dissipation model and sum of them (docs/dissipation.md), and auto (AUTO's candidates).
+DAMPING_CHOICES = tuple(
+    "+".join(combo) for k in range(1, 4) for combo in itertools.combinations(DAMPING_MODELS, k)
+) + ("auto",)
 # What `write_outputs` may write (the PNGs depend on the logs): checked before the fit.
-OUTPUTS = ("params.json", "metrics.json", "loss.png")
+OUTPUTS = ("params.json", "metrics.json", "loss.png", "model_selection.json")
 OUTPUT_PATTERNS = tuple(
     f"{kind}_*.png" for kind in ("fit", "residuals", "open_loop", "holdout", "validation")
 )
@@ -41,9 +47,9 @@ def _fields_table(doc):
 def _pairs_table(doc, first, second, names, checks):
     keys = {}
     for name in FITTABLE:
-        size, unit = ("2N" if name == "damping" else "N"), field_spec(name, "").unit
+        size, unit = FIELDS[name][0], field_spec(name, "").unit
         keys[name] = Pair(f"{names[0]}, {names[1]} (numbers or per-entry lists)", unit, names=names,
-                          first=Vector(size=size, range=first), second=Vector(size=size, range=second))  # fmt: skip
+                          first=Vector(size=size or 1, range=first), second=Vector(size=size or 1, range=second))  # fmt: skip
     return Table(doc, keys=keys, checks=checks)
 
 
@@ -100,6 +106,9 @@ SCHEMA = Table(
                 "robust_scale": Number("where the robust loss departs from least squares", "noise stds",
                                        low=0, open_low=True),
                 "initial": Choice("initial state of the open-loop predictions", choices=("fit", "log", "rest")),
+                "damping": Names("dissipation models to fit side by side, picked by hold-out error (--damping; "
+                                 "absent: free as given); see docs/dissipation.md", choices=DAMPING_CHOICES,
+                                 what="damping models"),
             },
         ),
     },
@@ -107,7 +116,7 @@ SCHEMA = Table(
 )  # fmt: skip
 
 
-FIT_KEYS = tuple(SCHEMA.keys["fit"].keys)  # the [fit] keys: keyword arguments of `fit`
+FIT_KEYS = tuple(SCHEMA.keys["fit"].keys)  # the [fit] keys: keyword arguments of `fit` (damping: of the command)
 
 
 def register(subparsers):
@@ -125,6 +134,11 @@ def register(subparsers):
     parser.add_argument("--holdout", type=float, help="fraction at the end of each log predicted, not fitted")
     parser.add_argument("--jacobian", choices=("fd", "jvp"), help="Jacobian of the rollout (default fd)")
     parser.add_argument("--solver", choices=("lm", "optax"), help="Levenberg-Marquardt (default) or optax")
+    parser.add_argument(
+        "--damping",
+        help="dissipation models, comma-separated, fitted side by side and picked by hold-out error: "
+        "viscous, rayleigh, material, sums such as rayleigh+material, or auto (docs/dissipation.md)",
+    )
     parser.add_argument("--out", help="output folder (default: <first log stem>_identify)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
@@ -158,6 +172,8 @@ def load_job(path, args=None):
             for key in ("holdout", "jacobian", "solver")
             if getattr(args, key) is not None
         }
+        if args.damping:
+            fit_options["damping"] = [name.strip() for name in args.damping.split(",")]
         for key, value in fit_options.items():
             cli["fit"].keys[key].check(value, f"--{key}", {})
         if fit_options and isinstance(raw.get("fit", {}), dict):
@@ -195,8 +211,10 @@ def run(args) -> int:
 
     use_one_cpu_device_per_core()  # the fit's rollouts are spread over the devices
     jax.config.update("jax_enable_x64", True)
-    from jaxsoft.identify import fit
+    from jaxsoft.identify import fit, select_damping
     from jaxsoft.identify.report import write_outputs
+    from jaxsoft.identify.selection import label, parse_candidates
+    from jaxsoft.io import write_json
     from jaxsoft.io import load_logs
     from jaxsoft.models import PCC, Paper2007
     from jaxsoft.plausibility import check_log
@@ -226,8 +244,9 @@ def run(args) -> int:
         steps = "" if np.isnan(lam) else f"  lambda {lam:8.1e}  step {step:9.2e}"
         progress(f"iteration {iteration:3d}  loss {cost:14.6g}{steps}")
 
-    result = fit(
-        logs,
+    options = dict(job["fit"])
+    candidates = options.pop("damping", None)
+    settings = dict(
         model=model,
         free=job["free"],
         fixed=job["fixed"] or None,
@@ -237,8 +256,17 @@ def run(args) -> int:
         validate=validate or None,
         callback=report,
         progress=progress,
-        **job["fit"],
     )
+    selection, candidates = None, None if candidates is None else parse_candidates(candidates)
+    if candidates is not None and len(candidates) > 1:
+        selection = select_damping(logs, candidates, **settings, **options)
+        result = selection.result
+        print("dissipation models (* chosen):")
+        print(selection.table())
+        print(f"chosen: damping {selection.chosen}: {selection.reason}")
+    else:
+        damping = None if candidates is None else label(candidates[0])
+        result = fit(logs, damping=damping, **settings, **options)
     print(result.summary())
     for entry in result.metrics["predictions"]:
         values = (
@@ -251,5 +279,10 @@ def run(args) -> int:
         if warning not in early:  # the plausibility warnings were printed before the fit
             print(f"warning: {warning}", file=sys.stderr)
     written = write_outputs(result, out, force=args.force, plot=not args.no_plots)
+    if selection is not None:
+        comparison = {"chosen": selection.chosen, "reason": selection.reason, "holdout": selection.holdout,
+                      "candidates": selection.rows}  # fmt: skip
+        write_json(out / "model_selection.json", comparison, force=args.force)
+        written.append(out / "model_selection.json")
     progress(f"{result.message}; {result.iterations} iterations; wrote {len(written)} files to {out}")
     return 0

@@ -3,7 +3,7 @@
 `fit` runs the whole job; the pieces are public for use in your own code:
 `make_problem` (logs -> `Problem`), `residuals` / `loss` (pure, jit-, vmap- and
 grad-compatible in `Variables`), and the solvers (`levenberg_marquardt`,
-`minimize_optax`).
+`minimize_optax`); `select_damping` compares dissipation models.
 """
 
 from jaxsoft.identify.fit import FitResult as FitResult
@@ -18,3 +18,5 @@ from jaxsoft.identify.problem import residuals as residuals
 from jaxsoft.identify.solvers import Solution as Solution
 from jaxsoft.identify.solvers import levenberg_marquardt as levenberg_marquardt
 from jaxsoft.identify.solvers import minimize_optax as minimize_optax
+from jaxsoft.identify.selection import Selection as Selection
+from jaxsoft.identify.selection import select_damping as select_damping

@@ -1,7 +1,10 @@
 """Equation-error initializer: linear least squares on smoothed derivatives (MODEL.md s.5).
 
-Given `q, qd, qdd`, `M qdd + N = tau` is linear in the masses, `kb`, `ke`, `ke d*` and the
-damping: the regressor is the exact Jacobian of the equations with respect to them.
+Given `q, qd, qdd`, `M qdd + N = tau` is linear in the masses, `kb`, `ke`, `ke d*` and each
+dissipation field: the regressor is the exact Jacobian of the equations with respect to them.
+Rayleigh and Kelvin-Voigt terms are products (`rayleigh M(mass)`, `loss_time ke`, `loss_time kb`):
+their columns are taken at the starting masses and stiffnesses, with the free products set to 0,
+and the loss times rescaled to the estimated stiffnesses.
 Derivatives come from Savitzky-Golay filters (local polynomial fits), so noise in the
 numerically differentiated `qdd` biases the estimate: it is a starting point.
 """
@@ -17,10 +20,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.identify.smoothing import savgol, smoothed_states, smoothing_window
-from jaxsoft.params import Params, field_size
+from jaxsoft.params import Params, field_shape, field_size
 
 MAX_ROWS = 2000  # samples used per fit (evenly strided): enough for a starting point
-LINEAR = ("mass", "kb", "ke", "damping")  # fields the equations are linear in (with c = ke d*)
+# Fields the equations are linear in (with c = ke d*), each alone.
+LINEAR = ("mass", "kb", "ke", "damping", "rayleigh", "loss_time")
+PRODUCTS = ("rayleigh", "loss_time")  # multiply mass or stiffness: regressed at the start's values
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,21 +50,21 @@ class InitialEstimate:
 
 @functools.partial(jax.jit, static_argnums=0)
 def _regressors(model, base, q, qd, qdd):
-    """Per sample: `(Phi1, Phic)` with `M qdd + N = Phi1 [mass, kb, ke, damping] + Phic (ke d*)`."""
+    """Per sample: `(Phi1, Phic)` with `M qdd + N = Phi1 [LINEAR fields] + Phic (ke d*)`."""
     n = model.n_sections
 
     def equations(lin, rest, q_, qd_, qdd_):
-        p = base.replace(rest_length=rest, **dict(zip(LINEAR, jnp.split(lin, _offsets(n)))))
-        M, N = model.dynamics_terms(p, q_, qd_)
+        fields = {name: x.reshape(field_shape(name, n)) for name, x in zip(LINEAR, jnp.split(lin, _offsets(n)))}
+        M, N = model.dynamics_terms(base.replace(rest_length=rest, **fields), q_, qd_)
         return M @ qdd_ + N
 
-    lin0 = jnp.concatenate([getattr(base, name) for name in LINEAR])
+    lin0 = jnp.concatenate([jnp.ravel(getattr(base, name)) for name in LINEAR])
 
     def one(q_, qd_, qdd_):
         zero_rest = jnp.zeros(n, q_.dtype)
         phi1 = jax.jacfwd(equations)(lin0, zero_rest, q_, qd_, qdd_)
         unit = jnp.concatenate(
-            [jnp.ones(n, q_.dtype) if name == "ke" else getattr(base, name) for name in LINEAR]
+            [jnp.ones(n, q_.dtype) if name == "ke" else jnp.ravel(getattr(base, name)) for name in LINEAR]
         )
         # d(equations)/d(d*) at ke = 1 is the column of c = ke d* (the extension force is ke d - c).
         phic = jax.jacfwd(equations, argnums=1)(unit, zero_rest, q_, qd_, qdd_)
@@ -80,6 +85,8 @@ def initialize(model, logs, free, base, window_s=0.05):
     holding the fixed values (and fallbacks). **Returns:** an `InitialEstimate`.
     """
     n = model.n_sections
+    free_names = set(free.names)
+    linear_base = base.replace(**{name: 0.0 for name in PRODUCTS if name in free_names})
     blocks_y, blocks_1, blocks_c = [], [], []
     for log in logs:
         q, qd, qdd = smoothed_states(log.q, log.dt, window_s)
@@ -90,18 +97,19 @@ def initialize(model, logs, free, base, window_s=0.05):
         half = smoothing_window(log.dt, window_s) // 2
         rows = np.arange(half, log.t.shape[0] - half)
         rows = rows[:: max(1, math.ceil(rows.size / MAX_ROWS))]
-        phi1, phic = _regressors(model, base, *(jnp.asarray(x[rows]) for x in (q, qd, qdd)))
+        phi1, phic = _regressors(model, linear_base, *(jnp.asarray(x[rows]) for x in (q, qd, qdd)))
         blocks_y.append(log.tau[rows])
         blocks_1.append(np.asarray(phi1))
         blocks_c.append(np.asarray(phic))
     y = np.concatenate(blocks_y)  # (S, 2N)
-    phi1 = np.concatenate(blocks_1)  # (S, 2N, 5N)
+    phi1 = np.concatenate(blocks_1)  # (S, 2N, 9N + 1)
     phic = np.concatenate(blocks_c)  # (S, 2N, N)
     groups = dict(zip(LINEAR, np.split(phi1, _offsets(n), axis=-1)))
-    known = {name: np.asarray(getattr(base, name), dtype=float) for name in groups | {"rest_length": None}}
-    free_names = set(free.names)
+    known = {
+        name: np.asarray(getattr(base, name), dtype=float).reshape(-1) for name in groups | {"rest_length": None}
+    }
     columns, labels, rhs = [], [], y.copy()
-    for name in ("mass", "kb", "damping"):
+    for name in ("mass", "kb", "damping", "rayleigh", "loss_time"):
         for i in range(field_size(name, n)):
             if name in free_names:
                 columns.append(groups[name][..., i])
@@ -151,6 +159,9 @@ def initialize(model, logs, free, base, window_s=0.05):
             values[name][i] = value
     if "rest_length" in free_names:
         values["rest_length"] = c / values["ke"]
+    if "loss_time" in free_names:  # regressed as loss_time * (starting stiffness)
+        start = np.concatenate([known["ke"], known["kb"]])
+        values["loss_time"] = values["loss_time"] * start / np.concatenate([values["ke"], values["kb"]])
     for name in free.names:
         bad = ~(np.isfinite(values[name]) & (values[name] > 0))
         if np.any(bad):
@@ -160,7 +171,7 @@ def initialize(model, logs, free, base, window_s=0.05):
             )
             values[name][bad] = known[name][bad]
     return InitialEstimate(
-        params=base.replace(**{name: values[name] for name in free.names}),
+        params=base.replace(**{name: values[name].reshape(field_shape(name, n)) for name in free.names}),
         rank=rank,
         n_unknowns=len(columns),
         condition=float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),

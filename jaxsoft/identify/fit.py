@@ -10,7 +10,7 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.identify import equation_error, gauss_newton, output_error, solvers, uncertainty
+from jaxsoft.identify import equation_error, gauss_newton, output_error, selection, solvers, uncertainty
 from jaxsoft.identify.compile_ahead import CompileAhead, submit_fit_programs
 from jaxsoft.identify.metrics import fit_traces
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params
@@ -98,12 +98,12 @@ class FitResult:
         """A table of the free parameters, one line each."""
         lines = [f"{'parameter':<16}{'estimate':>14}{'std error':>12}{'95 % interval':>30}"]
         for name in self.free.names:
-            value = np.asarray(getattr(self.params, name))
+            value = np.asarray(getattr(self.params, name)).reshape(-1)
             for i in range(value.size):
                 low, high = self.ci95_low[name][i], self.ci95_high[name][i]
                 interval = "at bound" if np.isnan(low) else f"[{low:.6g}, {high:.6g}]"
                 lines.append(
-                    f"{name}[{i + 1}]".ljust(16)
+                    self.free.labels()[self.free.slices()[name].start + i].ljust(16)
                     + f"{value[i]:14.6g}{self.std_error[name][i]:12.3g}"
                     + f"   {interval}".rjust(30)
                 )
@@ -150,6 +150,7 @@ def fit(
     robust=None,
     robust_scale=1.0,
     initial="fit",
+    damping=None,
     callback=None,
     progress=None,
 ):
@@ -178,6 +179,10 @@ def fit(
     - `robust`: None (least squares), `"huber"` or `"cauchy"` on the weighted residuals,
       departing from least squares at `robust_scale` noise stds (outliers such as dropped
       motion-capture frames); both solvers minimise the same loss.
+    - `damping`: a dissipation model (docs/dissipation.md): `"viscous"`, `"rayleigh"`,
+      `"material"` or a sum such as `"rayleigh+material"`: its fields are freed, the other
+      dissipation fields held at 0 unless `fixed` gives them (None: `free` as given; several
+      candidates: `jaxsoft.identify.select_damping`).
     - `jacobian` (LM): `"fd"` (vmapped forward differences of the rollout, default) or
       `"jvp"` (`jax.jacfwd` through the rollout, exact; about 7x slower here).
     - `omega_dt`: RK4 sub-steps are chosen so that `omega_max h <= omega_dt` (and the
@@ -201,6 +206,9 @@ def fit(
         raise ValueError(f"jacobian must be 'fd' or 'jvp', got {jacobian!r}")
     if initial not in INITIAL_STATES:
         raise ValueError(f"initial must be one of {INITIAL_STATES}, got {initial!r}")
+    if damping is not None:
+        free, fixed = selection.apply_candidate(selection.parse_candidate(damping), free, fixed)
+        bounds, priors = (selection.only_free(table, free) for table in (bounds, priors))
     logs = as_logs(logs)
     checks = [w for log in logs for w in check_log(log, _given_rest_length(fixed, init))]
     problem = make_problem(
@@ -274,6 +282,7 @@ def fit(
         "chi2_per_dof": stats.residual_variance,
         "iterations": refined.iterations,
         "solver": solver,
+        "damping": None if damping is None else selection.label(selection.parse_candidate(damping)),
         "n_sub": refined.problem.n_sub,
         "omega_max_rad_s": refined.omega,
         "segment_length": problem.segments.length,

@@ -11,7 +11,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.params import _FIELDS, Params, field_size
+from jaxsoft.params import _FIELDS, SCALARS, Params, field_shape, field_size
 
 FITTABLE = tuple(name for name in _FIELDS if name != "gravity")
 
@@ -45,8 +45,12 @@ class FreeSet:
         return out
 
     def labels(self):
-        """One label per entry of theta, e.g. `kb[1]`, `damping[4]` (1-based)."""
-        return [f"{name}[{i + 1}]" for name in self.names for i in range(field_size(name, self.n_sections))]
+        """One label per entry of theta, e.g. `kb[1]`, `damping[4]` (1-based), `rayleigh` (a scalar)."""
+        return [
+            name if name in SCALARS else f"{name}[{i + 1}]"
+            for name in self.names
+            for i in range(field_size(name, self.n_sections))
+        ]
 
     def pack(self, params):
         """`log` of the free fields, shape `(size,)` (numpy). Raises if any is <= 0."""
@@ -55,12 +59,13 @@ class FreeSet:
             value = np.asarray(getattr(params, name), dtype=float)
             if np.any(value <= 0) or not np.all(np.isfinite(value)):
                 raise ValueError(f"free parameter {name} must start positive and finite, got {value}")
-            parts.append(np.log(value))
+            parts.append(np.log(value).reshape(-1))
         return np.concatenate(parts)
 
     def unpack(self, theta, base):
         """`base` with the free fields set to `exp(theta)` (traceable under jit)."""
-        return base.replace(**{name: jnp.exp(theta[part]) for name, part in self.slices().items()})
+        shape = {name: field_shape(name, self.n_sections) for name in self.names}
+        return base.replace(**{name: jnp.exp(theta[part]).reshape(shape[name]) for name, part in self.slices().items()})
 
     def split(self, values):
         """`{name: values[slice]}` of a per-entry array `(size,)` (e.g. standard errors)."""

@@ -215,6 +215,10 @@ def model_for(logs, model):
     return model
 
 
+# Fallback starts of the free Rayleigh (1/s) and Kelvin-Voigt (s) fields; held at 0 when not free.
+DISSIPATION_STARTS = {"rayleigh": 0.1, "loss_time": 1e-3}
+
+
 def template(logs, free, fixed):
     """Starting `Params`: fixed values, else the sidecar's mass and gravity, else placeholders."""
     n = free.n_sections
@@ -227,6 +231,7 @@ def template(logs, free, fixed):
         rest_length=d_mean,
         damping=0.1,
         gravity=9.81 if gravity is None else gravity,
+        **{name: value for name, value in DISSIPATION_STARTS.items() if name in free.names},
     )
     if isinstance(fixed, Params):
         return fixed

@@ -40,7 +40,8 @@ def prior_terms(problem, log_params):
     mean, std = np.asarray(problem.prior_mean), np.asarray(problem.prior_std)
     r = np.asarray(prior_residuals(jnp.asarray(log_params), mean, std))
     has = np.isfinite(std)
-    j = np.where(has, np.exp(log_params) / np.where(has, std, 1.0), 0.0)
+    # exp only where a prior is (a trial step far out in log space must not overflow).
+    j = np.where(has, np.exp(np.where(has, log_params, 0.0)) / np.where(has, std, 1.0), 0.0)
     return float(r @ r), j * r, np.diag(j * j)
 
 

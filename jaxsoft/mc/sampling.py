@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.params import _FIELDS, Params
+from jaxsoft.params import _FIELDS, Params, field_size
 
 # Fixed tags folded into a sample's key, one per drawn quantity.
 _TAGS = {name: i for i, name in enumerate(_FIELDS)} | {"posterior": 50, "q0": 100, "qd0": 101, "inputs": 102}
@@ -160,7 +160,7 @@ class Posterior:
                     f"{path}: free entry {label!r} is not 'field' or 'field[i]' (i from 1), field a Params field"
                 )
             field, index = match.group(1), match.group(2)
-            size = 2 * n_sections if field == "damping" else n_sections
+            size = field_size(field, n_sections)
             indices = range(size) if index is None else [int(index) - 1]
             for i in indices:
                 if not 0 <= i < size:
@@ -174,7 +174,7 @@ class Posterior:
             if "estimate_log" in data:
                 estimate = np.asarray(data["estimate_log"], float)
             elif params is not None:
-                estimate = np.log([float(np.asarray(getattr(params, f))[i]) for f, i in entries])
+                estimate = np.log([float(np.ravel(getattr(params, f))[i]) for f, i in entries])
             else:
                 raise ValueError(
                     "needs 'estimate_log' or the fitted Params fields (mass, kb, ke, rest_length)"
@@ -196,7 +196,8 @@ class Posterior:
         values = jnp.exp(z)
         out = {} if self.params is None else {name: getattr(base, name) for name in _FIELDS}
         for k, (field, i) in enumerate(self.entries):
-            out[field] = out.get(field, jnp.asarray(getattr(base, field), dtype)).at[i].set(values[k])
+            current = out.get(field, jnp.asarray(getattr(base, field), dtype))
+            out[field] = jnp.ravel(current).at[i].set(values[k]).reshape(jnp.shape(current))
         return out
 
 

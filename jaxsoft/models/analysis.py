@@ -33,7 +33,7 @@ def fastest_mode_and_rate(model, params, q):
     n = q.shape[0]
     M = model.mass_matrix(params, q)
     K = stiffness_matrix(model, params, q)
-    D = jnp.diag(jnp.broadcast_to(params.damping, (n,)).astype(q.dtype))
+    D = model.damping_matrix(params, q, M).astype(q.dtype)
     MK, MD = jnp.split(jnp.linalg.solve(M, jnp.concatenate([K, D], axis=1)), 2, axis=1)
     omega = _natural_frequency(MK)
     A = jnp.block([[jnp.zeros((n, n), q.dtype), jnp.eye(n, dtype=q.dtype)], [-MK, -MD]])

@@ -119,13 +119,36 @@ class ContinuumModel:
     def total_energy(self, params, q, qd):
         return self.kinetic_energy(params, q, qd) + self.potential_energy(params, q)
 
+    def strain_stiffness(self, params, q):
+        """Stiffness of each joint's own strain, shape `(2N,)`: the diagonal of the elastic
+        energy's Hessian. A Kelvin-Voigt loss time `loss_time_j` adds a dashpot
+        `loss_time_j * strain_stiffness_j` on joint j (docs/dissipation.md)."""
+        self.check_params(params, q)
+
+        def elastic(q_):
+            terms = self.energy_terms(params, q_)
+            return terms.bending + terms.extension
+
+        return jnp.diag(jax.hessian(elastic)(q))
+
+    def damping_matrix(self, params, q, M=None):
+        """`D(q)` of the dissipation `1/2 qd^T D qd` (the sum of the three models), shape
+        `(2N, 2N)`: `diag(damping + loss_time * strain_stiffness) + rayleigh M(q)`."""
+        M = self.mass_matrix(params, q) if M is None else M
+        diagonal = params.damping + params.loss_time * self.strain_stiffness(params, q)
+        return jnp.diag(diagonal) + params.rayleigh * M
+
+    def dissipated_power(self, params, q, qd):
+        """`qd^T D(q) qd`, W: the power the dampers take out, never negative."""
+        return qd @ self.damping_matrix(params, q) @ qd
+
     def dynamics_terms(self, params, q, qd):
-        """`(M, N)` with `M qdd + N = tau`: `N = V qd + G + B + E + D qd`."""
+        """`(M, N)` with `M qdd + N = tau`: `N = V qd + G + B + E + D(q) qd`."""
         self.check_params(params, q, qd)
         return dynamics.node_dynamics_terms(self, params, q, qd)
 
     def acceleration(self, params, q, qd, tau):
-        """`qdd` solving `M qdd + V qd + G + B + E + D qd = tau`, shape `(2N,)`."""
+        """`qdd` solving `M qdd + V qd + G + B + E + D(q) qd = tau`, shape `(2N,)`."""
         self.check_params(params, tau)
         M, N = self.dynamics_terms(params, q, qd)
         return linalg.solve_spd(M, tau - N)

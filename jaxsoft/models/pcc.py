@@ -109,6 +109,21 @@ class PCC(ContinuumModel):
         E = [ke[i] * (d[i] - rest[i]) for i in range(n)] + [jnp.zeros_like(kappa[i]) for i in range(n)]
         return B, E
 
+    def _strain_parts(self, params, d):
+        """`strain_stiffness` as a list of 2N scalars: `ke_i` for lengths, `kb_i d_i` for curvatures."""
+        n = self.n_sections
+        return [params.ke[i] + jnp.zeros_like(d[i]) for i in range(n)] + [params.kb[i] * d[i] for i in range(n)]
+
+    def strain_stiffness(self, params, q):
+        """`[ke, kb d]`, shape `(2N,)`: the closed form of the elastic Hessian's diagonal."""
+        self.check_params(params, q)
+        return jnp.stack(self._strain_parts(params, [q[i] for i in range(self.n_sections)]))
+
+    def _diagonal_damping_parts(self, params, d):
+        """`damping + loss_time * strain_stiffness` as a list of 2N scalars."""
+        strain = self._strain_parts(params, d)
+        return [params.damping[j] + params.loss_time[j] * strain[j] for j in range(2 * self.n_sections)]
+
     def elastic_forces(self, params, q):
         """`(B, E)`: closed-form gradients of the bending and extension energies."""
         B, E = self._elastic_parts(params, [q[j] for j in range(2 * self.n_sections)])
@@ -137,7 +152,8 @@ class PCC(ContinuumModel):
         n2 = 2 * self.n_sections
         M, force = self._inertia_and_forces(params, [q[i] for i in range(n2)], [qd[i] for i in range(n2)], False)
         B, E = self.elastic_forces(params, q)
-        return jnp.stack([jnp.stack(row) for row in M]), jnp.stack(force) + B + E + params.damping * qd
+        M = jnp.stack([jnp.stack(row) for row in M])
+        return M, jnp.stack(force) + B + E + self.damping_matrix(params, q, M) @ qd
 
     def acceleration_parts(self, params, q, qd, tau):
         """`acceleration` as a scalar program: lists of 2N scalars in, a list out (see
@@ -145,5 +161,8 @@ class PCC(ContinuumModel):
         self.check_parts(params, q, qd, tau)
         M, force = self._inertia_and_forces(params, q, qd, True)
         B, E = self._elastic_parts(params, q)
-        rhs = [tau[j] - force[j] - B[j] - E[j] - params.damping[j] * qd[j] for j in range(len(q))]
-        return stored(solve_spd_unrolled(M, rhs), q[0])
+        D = self._diagonal_damping_parts(params, q[: self.n_sections])
+        rhs = [tau[j] - force[j] - B[j] - E[j] - D[j] * qd[j] for j in range(len(q))]
+        # Rayleigh damping: M^-1 (rayleigh M qd) is rayleigh qd.
+        qdd = [a - params.rayleigh * v for a, v in zip(solve_spd_unrolled(M, rhs), qd)]
+        return stored(qdd, q[0])
