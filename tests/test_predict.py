@@ -87,3 +87,20 @@ def test_placeholders_and_misfit_are_named(log):
     for name in ("ke", "rest_length", "damping"):
         assert f"{name} is neither free nor given" in text, text
     assert result.metrics["chi2_per_dof"] > 4 and "placeholder values (ke, rest_length, damping)" in text
+
+
+def test_noise_corrected_nrmse_scores_the_error_against_the_signal_not_the_noise():
+    from jaxsoft.identify.metrics import noise_corrected_nrmse, nrmse
+
+    rng = np.random.default_rng(0)
+    t = np.linspace(0.0, 20.0, 20001)
+    signal = np.stack([np.sin(t), 0.3 * np.cos(2 * t)], axis=1)
+    sigma = np.array([0.3, 0.1])  # noise of the order of the motion
+    measured = signal + rng.normal(size=signal.shape) * sigma
+    for error in (0.1, 0.3):
+        simulated = signal * (1.0 + error)  # relative error 10 %, 30 % against the signal
+        np.testing.assert_allclose(noise_corrected_nrmse(measured, simulated, sigma), error, rtol=0.1)
+        assert np.all(nrmse(measured, simulated) > error + 0.1)  # the plain score adds the noise floor
+    # A perfect prediction: the plain score is the noise floor (~0.4), the corrected one near 0.
+    perfect = noise_corrected_nrmse(measured, signal, sigma)
+    assert np.all(nrmse(measured, signal) > 0.3) and np.all(perfect < 0.06)

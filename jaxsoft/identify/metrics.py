@@ -67,7 +67,8 @@ MOTION_NOISE_RATIO = 2.0
 def prediction_entry(kind, log, simulated, noise_std, status):
     """Metrics of one open-loop prediction (JSON-ready): per channel `rmse` (SI units),
     `rmse_over_noise`, `nrmse` (RMSE / the channel's std; null where the channel moves less
-    than `MOTION_NOISE_RATIO` noise stds: `below_noise`), and for a failed rollout `ok`
+    than `MOTION_NOISE_RATIO` noise stds: `below_noise`), `nrmse_signal` (the same with the
+    noise variance taken out of both, `noise_corrected_nrmse`), and for a failed rollout `ok`
     false and `failure` (when and why)."""
     ok = bool(np.all(np.isfinite(simulated)))
     noise_std = np.asarray(noise_std, float)
@@ -82,11 +83,27 @@ def prediction_entry(kind, log, simulated, noise_std, status):
     }
     if not ok:
         reason = status_message(status) if int(status.code) else "the prediction is not finite"
-        return entry | {"nrmse": None, "rmse": None, "rmse_over_noise": None, "failure": reason}
+        return entry | {
+            "nrmse": None, "nrmse_signal": None, "rmse": None, "rmse_over_noise": None, "failure": reason,
+        }  # fmt: skip
     error = rms(simulated - log.q)
     scores = nrmse(log.q, simulated)
+    corrected = noise_corrected_nrmse(log.q, simulated, noise_std)
     return entry | {
         "nrmse": [None if b else float(v) for v, b in zip(scores, below)],
+        "nrmse_signal": [None if b else float(v) for v, b in zip(corrected, below)],
         "rmse": error.tolist(),
         "rmse_over_noise": (error / noise_std).tolist(),
     }
+
+
+def noise_corrected_nrmse(measured, simulated, noise_std):
+    """NRMSE against the noise-free signal, estimated per channel: with `measured = signal +
+    noise` (independent, std `noise_std`), `E rmse^2 = |simulated - signal|^2 + sigma^2` and
+    `var(measured) = var(signal) + sigma^2`, so `sqrt((rmse^2 - sigma^2) / (var - sigma^2))`
+    (negative differences clipped to 0). A perfect prediction scores about 0 where `nrmse`
+    would score `sigma / std`."""
+    sigma2 = np.asarray(noise_std, float) ** 2
+    error2 = np.maximum(rms(simulated - measured) ** 2 - sigma2, 0.0)
+    signal2 = np.maximum(np.var(measured, axis=0) - sigma2, 1e-300)
+    return np.sqrt(error2 / signal2)
