@@ -14,7 +14,7 @@ from pathlib import Path
 from jaxsoft.commands._progress import PENDING, Progress
 
 # Subcommand name -> module in jaxsoft.commands defining `register(subparsers)`.
-COMMANDS = ("simulate", "identify", "predict", "montecarlo")
+COMMANDS = ("simulate", "identify", "predict", "montecarlo", "kinematics")
 
 
 def build_parser() -> argparse.ArgumentParser:

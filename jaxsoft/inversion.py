@@ -26,7 +26,7 @@ from jaxsoft.observe import Joints, Markers, check_coverage, coordinate_sections
 # well-posed frame's curvature, enough to keep an unobserved frame's solve finite.
 LEVENBERG = 1e-12
 # Gauss-Newton steps per frame; a cold start solves its frame this many times per stage.
-WARM_ITERATIONS, STAGE_REPEATS = 6, 2
+WARM_ITERATIONS, STAGE_REPEATS = 4, 3
 # Runs of frames solved side by side: XLA vectorises across them.
 DEFAULT_CHUNKS = 64
 # Marquardt damping (relative to diag(J^T J)): its start and range.

@@ -40,7 +40,7 @@ def test_recovers_q_from_exact_markers(warm_start, chunks):
     q = trajectory(600)
     result = invert_markers(MODEL, seen(q), (MARKERS,), Q0, TRACKER, warm_start=warm_start, chunks=chunks)
     np.testing.assert_allclose(np.asarray(result.q), q, rtol=0, atol=1e-10)
-    assert np.nanmax(np.abs(np.asarray(result.residual))) < 1e-12
+    assert np.nanmax(np.abs(np.asarray(result.residual))) < 1e-10
     assert np.all(np.asarray(result.cond) < 1e4)
 
 

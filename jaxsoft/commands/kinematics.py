@@ -1,0 +1,71 @@
+"""`jaxsoft kinematics LOG --out DIR`: joint vectors per frame from a marker log."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# Frames whose weighted Jacobian is worse conditioned than this are reported as not determined.
+MAX_CONDITION = 1e8
+
+
+def register(subparsers):
+    parser = subparsers.add_parser(
+        "kinematics",
+        help="invert markers or a pose to joint vectors per frame",
+        description="Gauss-Newton on the backbone per frame (warm-started from the previous frame) for an "
+        "experiment log with marker / pose columns (see jaxsoft.experiment). Writes joints.csv (t, d1..dN, "
+        "kappa1..kappaN, cond; NaN joints where a frame is not determined) and kinematics.json "
+        "(reprojection RMSE per marker, frames not determined).",
+    )
+    parser.add_argument("log", metavar="LOG", help="experiment log (CSV or NPZ with a sidecar)")
+    parser.add_argument("--out", help="output folder (default: <log stem>_kinematics)")
+    parser.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines (errors and results only)")
+    parser.set_defaults(run=run, interrupted=interrupted)
+
+
+def interrupted(args):
+    return "nothing written (outputs are written only at the end): rerun the same command"
+
+
+def run(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from jaxsoft.experiment import invert_experiment, load_experiment
+    from jaxsoft.io import column_names, write_atomic, write_json
+
+    log = load_experiment(args.log)
+    out = Path(args.out) if args.out else Path(f"{Path(args.log).stem}_kinematics")
+    targets = [out / "joints.csv", out / "kinematics.json"]
+    for target in targets:
+        if target.exists() and not args.force:
+            raise FileExistsError(f"{target} exists (use --force to overwrite)")
+    result, rmse = invert_experiment(log)
+    q, cond = np.array(result.q), np.asarray(result.cond)
+    undetermined = np.flatnonzero(~(cond <= MAX_CONDITION))
+    q[undetermined] = np.nan
+    n = log.n_sections
+    header = column_names(n)[: 2 * n + 1] + ["cond"]
+    table = np.concatenate([log.t[:, None], q, cond[:, None]], axis=1)
+    lines = [",".join(header)] + [",".join(repr(float(x)) for x in row) for row in table]
+    write_atomic(targets[0], "\n".join(lines) + "\n", force=args.force)
+    summary = {
+        "log": str(args.log),
+        "frames": int(q.shape[0]),
+        "reprojection_rmse": rmse,
+        "units": {"marker": "m", "theta": "rad"},
+        "undetermined_frames": undetermined.tolist(),
+        "max_condition": MAX_CONDITION,
+    }
+    write_json(targets[1], summary, force=args.force)
+    print("reprojection RMSE: " + ", ".join(f"{k} {v * 1e3:.3g} mm" if not k.endswith("theta") else
+                                            f"{k} {v:.3g} rad" for k, v in rmse.items()))  # fmt: skip
+    if undetermined.size:
+        print(f"{undetermined.size} frame(s) not determined (too many markers occluded), first: "
+              f"{undetermined[:5].tolist()}", file=sys.stderr)  # fmt: skip
+    print(f"wrote {len(targets)} files to {out}", file=sys.stderr)
+    return 0

@@ -1,0 +1,149 @@
+"""Experiment logs (`jaxsoft.experiment`) and `jaxsoft kinematics`.
+
+Protects: a written marker log (inputs at their own rate) reads back as written, in SI;
+occluded samples (NaN, empty cells) are masked, not refused; each bad input is refused
+with a `LogError` naming the file, column and sample (a marker beyond the arm, a marker
+or pose on a section the arm lacks, a unit not understood, times not increasing, inputs
+not uniform or not finite); `jaxsoft kinematics` recovers the joints and writes the RMSE
+per marker without modifying its input.
+"""
+
+import hashlib
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsoft
+from jaxsoft.cli import main
+from jaxsoft.experiment import load_experiment, sensors_from_meta, write_experiment
+from jaxsoft.io import LogError
+from jaxsoft.observe import observe
+
+LENGTHS = [0.35, 0.35, 0.4]
+META = {
+    "n_sections": 3,
+    "section_mass_kg": [0.2, 0.2, 0.2],
+    "section_lengths_m": LENGTHS,
+    "markers": [
+        {"arc_length_m": 0.2},
+        {"arc_length_m": 0.35, "offset_m": [0.0, 0.01]},
+        {"section": 3, "fraction": 0.5},
+        {"section": 3, "fraction": 1.0},
+    ],
+    "marker_noise_m": 0.001,
+    "inputs": [{"unit": "N"}, {"unit": "kPa"}],
+}
+FRAMES = 64
+
+
+def motion(t):
+    return np.stack(
+        [0.35 + 0.01 * np.sin(t), 0.35 + 0 * t, 0.4 + 0 * t, np.sin(t), 2 * np.cos(t), -np.sin(2 * t)], 1
+    )
+
+
+def write(tmp_path, meta=META, y=None, t_u=None, u=None):
+    t = np.arange(FRAMES) / 120.0
+    if y is None:
+        sensors = sensors_from_meta(meta, 3, "test")
+        y = np.asarray(jax.vmap(lambda q: observe(jaxsoft.PCC(3), q, sensors))(jnp.asarray(motion(t))))
+    t_u = np.arange(270) / 500.0 if t_u is None else t_u
+    u = np.stack([np.linspace(0, 5, t_u.shape[0]), np.full(t_u.shape[0], 20.0)], 1) if u is None else u
+    path = tmp_path / "arm.csv"
+    write_experiment(path, t, y, meta, t_u=t_u, u=u, force=True)
+    return path, t, y
+
+
+def test_round_trip_two_rates_in_si(tmp_path):
+    path, t, y = write(tmp_path)
+    log = load_experiment(path)
+    assert log.names[:4] == ["m1_x", "m1_z", "m2_x", "m2_z"]
+    np.testing.assert_array_equal(log.t, t)
+    np.testing.assert_array_equal(log.y, y)
+    assert log.t_u.shape == (270,) and log.u.shape == (270, 2)
+    np.testing.assert_allclose(log.u[:, 1], 20e3)  # kPa -> Pa
+    assert log.sensors[0].section == (0, 0, 2, 2)
+
+
+def test_occluded_samples_are_masked_not_refused(tmp_path):
+    _, _, y = write(tmp_path)
+    y = y.copy()
+    y[3, 0:2] = np.nan
+    path, _, _ = write(tmp_path, y=y)
+    text = path.read_text().replace("nan", "", 1)  # an empty cell, as trackers write it
+    path.write_text(text)
+    log = load_experiment(path)
+    assert np.isnan(log.y[3, 0]) and np.isnan(log.y[3, 1]) and np.isfinite(log.y[4]).all()
+
+
+def edit(meta, **changes):
+    out = json.loads(json.dumps(meta))
+    out.update(changes)
+    return out
+
+
+@pytest.mark.parametrize(
+    "meta, message",
+    [
+        (edit(META, markers=[{"arc_length_m": 1.3}]), r"marker m1 at arc length 1.3 m is beyond the arm"),
+        (
+            edit(META, markers=[{"section": 4, "fraction": 1.0}]),
+            r"marker m1 is on section 4, but the arm has 3",
+        ),
+        (edit(META, pose={"section": 5}), r"pose is on section 5, but the arm has 3 sections"),
+        (edit(META, inputs=[{"unit": "N"}, {"unit": "psi"}]), r"input u2: unit 'psi' not understood"),
+    ],
+)
+def test_bad_sidecars_are_refused(tmp_path, meta, message):
+    path, _, _ = write(tmp_path)
+    written = json.loads((tmp_path / "arm.json").read_text())
+    (tmp_path / "arm.json").write_text(json.dumps({**written, **meta, "inputs_file": written["inputs_file"]}))
+    with pytest.raises(LogError, match=message) as error:
+        load_experiment(path)
+    assert "arm.json" in str(error.value)
+
+
+def test_bad_samples_are_refused_naming_file_column_and_sample(tmp_path):
+    path, _, _ = write(tmp_path)
+    inputs = tmp_path / "arm_inputs.csv"
+    lines = inputs.read_text().splitlines()
+    cells = lines[11].split(",")
+    lines[11] = ",".join([cells[0], "nan", cells[2]])
+    inputs.write_text("\n".join(lines) + "\n")
+    with pytest.raises(LogError, match=r"arm_inputs.csv: line 12, column 'u1': 'nan' is not finite"):
+        load_experiment(path)
+    t_u = np.arange(270) / 500.0
+    t_u[100:] += 0.001
+    path, _, _ = write(tmp_path, t_u=t_u)
+    with pytest.raises(LogError, match=r"arm_inputs.csv: column 't', sample 100: input step .* uniformly"):
+        load_experiment(path)
+    path, _, _ = write(tmp_path)
+    lines = path.read_text().splitlines()
+    lines[6] = lines[5]  # sample 5 repeated: time does not increase
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(LogError, match=r"arm.csv: column 't', sample 5: time .* does not increase"):
+        load_experiment(path)
+
+
+def test_kinematics_command_recovers_joints(tmp_path, capsys):
+    path, t, _ = write(tmp_path)
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert main(["kinematics", str(path), "--out", str(tmp_path / "out")]) == 0
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+    table = np.genfromtxt(tmp_path / "out" / "joints.csv", delimiter=",", names=True)
+    q = np.stack([table[name] for name in ("d1", "d2", "d3", "kappa1", "kappa2", "kappa3")], 1)
+    np.testing.assert_allclose(q, motion(t), rtol=0, atol=1e-9)
+    summary = json.loads((tmp_path / "out" / "kinematics.json").read_text())
+    assert set(summary["reprojection_rmse"]) == {"m1", "m2", "m3", "m4"}
+    assert max(summary["reprojection_rmse"].values()) < 1e-9 and summary["undetermined_frames"] == []
+    assert main(["kinematics", str(path), "--out", str(tmp_path / "out")]) == 2  # exists, no --force
+
+
+def test_kinematics_command_refuses_too_few_markers(tmp_path, capsys):
+    meta = edit(META, markers=[{"section": 3, "fraction": 1.0}])
+    path, _, _ = write(tmp_path, meta=meta)
+    assert main(["kinematics", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "each section needs one marker" in capsys.readouterr().err
