@@ -34,8 +34,10 @@ import dataclasses
 import math
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.actuation import Chamber, Channels, Tendon, check_actuators
 from jaxsoft.inversion import invert_markers, reprojection_rmse
 from jaxsoft.io import SAMPLING_TOLERANCE, LogError, _read_sidecar, sidecar_path, write_atomic, write_json
 from jaxsoft.models.pcc import PCC
@@ -106,6 +108,8 @@ def load_experiment(path, sidecar=None):
     names = observation_names(sensors, n)
     k_u = len(meta.get("inputs", []))
     scale = input_scale(meta, where)
+    if k_u:
+        actuators_from_meta(meta, n, where)
     input_names = [f"u{j}" for j in range(1, k_u + 1)]
     if path.suffix.lower() == ".npz":
         t, y, t_u, u = _read_npz(path, len(names), k_u)
@@ -241,6 +245,47 @@ def sensors_from_meta(meta, n_sections, where):
     if not sensors:
         raise LogError(f"{where}: the sidecar describes no markers and no pose (keys 'markers', 'pose')")
     return tuple(sensors)
+
+
+def actuators_from_meta(meta, n_sections, where):
+    """`(actuators, channels)` of the sidecar's `inputs` (one actuator per channel):
+    `{"actuator": {"kind": "tendon", "offset_m": r, "last_section": i}}` or
+    `{"actuator": {"kind": "chamber", "offset_m": r, "area_m2": A, "sections": [a, b]}}`
+    (sections 1-based), with optional `"gain"`, `"offset"` (in SI units of the actuator),
+    `"lag_s"` per channel. `LogError` for a kind not understood, a missing key or a
+    section the arm does not have."""
+    actuators, gain, offset, lag = [], [], [], []
+    for j, entry in enumerate(meta.get("inputs", []), start=1):
+        spec = entry.get("actuator") if isinstance(entry, dict) else None
+        if not isinstance(spec, dict):
+            raise LogError(f"{where}: input u{j} names no actuator (a table with kind tendon or chamber)")
+        kind = spec.get("kind")
+        try:
+            if kind == "tendon":
+                actuators.append(Tendon(jnp.asarray(float(spec["offset_m"])), int(spec["last_section"]) - 1))
+            elif kind == "chamber":
+                first, last = (int(i) - 1 for i in spec["sections"])
+                actuators.append(
+                    Chamber(
+                        jnp.asarray(float(spec["offset_m"])), jnp.asarray(float(spec["area_m2"])), first, last
+                    )
+                )
+            else:
+                raise LogError(
+                    f"{where}: input u{j}: actuator kind {kind!r} not understood (tendon, chamber)"
+                )
+        except KeyError as error:
+            raise LogError(f"{where}: input u{j}: the {kind} actuator needs {error.args[0]!r}") from None
+        gain.append(float(entry.get("gain", 1.0)))
+        offset.append(float(entry.get("offset", 0.0)))
+        lag.append(float(entry.get("lag_s", 0.0)))
+    try:
+        check_actuators(actuators, n_sections)
+    except ValueError as error:
+        raise LogError(f"{where}: {str(error).replace('actuator ', 'input u', 1)}") from None
+    if any(value < 0 for value in lag):
+        raise LogError(f"{where}: lag_s must be >= 0, got {lag}")
+    return tuple(actuators), Channels(jnp.asarray(gain), jnp.asarray(offset), jnp.asarray(lag))
 
 
 def input_scale(meta, where):

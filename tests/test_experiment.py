@@ -18,7 +18,7 @@ import pytest
 
 import jaxsoft
 from jaxsoft.cli import main
-from jaxsoft.experiment import load_experiment, sensors_from_meta, write_experiment
+from jaxsoft.experiment import actuators_from_meta, load_experiment, sensors_from_meta, write_experiment
 from jaxsoft.io import LogError
 from jaxsoft.observe import observe
 
@@ -34,7 +34,13 @@ META = {
         {"section": 3, "fraction": 1.0},
     ],
     "marker_noise_m": 0.001,
-    "inputs": [{"unit": "N"}, {"unit": "kPa"}],
+    "inputs": [
+        {"unit": "N", "lag_s": 0.03, "actuator": {"kind": "tendon", "offset_m": 0.02, "last_section": 3}},
+        {
+            "unit": "kPa",
+            "actuator": {"kind": "chamber", "offset_m": -0.01, "area_m2": 1e-4, "sections": [1, 2]},
+        },
+    ],
 }
 FRAMES = 64
 
@@ -66,6 +72,12 @@ def test_round_trip_two_rates_in_si(tmp_path):
     assert log.t_u.shape == (270,) and log.u.shape == (270, 2)
     np.testing.assert_allclose(log.u[:, 1], 20e3)  # kPa -> Pa
     assert log.sensors[0].section == (0, 0, 2, 2)
+    actuators, channels = actuators_from_meta(log.meta, 3, "test")
+    assert actuators[0].last_section == 2 and (actuators[1].first_section, actuators[1].last_section) == (
+        0,
+        1,
+    )
+    np.testing.assert_array_equal(np.asarray(channels.lag), [0.03, 0.0])
 
 
 def test_occluded_samples_are_masked_not_refused(tmp_path):
@@ -94,7 +106,28 @@ def edit(meta, **changes):
             r"marker m1 is on section 4, but the arm has 3",
         ),
         (edit(META, pose={"section": 5}), r"pose is on section 5, but the arm has 3 sections"),
-        (edit(META, inputs=[{"unit": "N"}, {"unit": "psi"}]), r"input u2: unit 'psi' not understood"),
+        (edit(META, inputs=[META["inputs"][0], {"unit": "psi"}]), r"input u2: unit 'psi' not understood"),
+        (
+            edit(
+                META,
+                inputs=[
+                    {"unit": "N", "actuator": {"kind": "tendon", "offset_m": 0.02, "last_section": 4}},
+                    META["inputs"][1],
+                ],
+            ),
+            r"input u1 \(Tendon\) is routed through section 4, but the arm has 3 sections",
+        ),
+        (
+            edit(META, inputs=[META["inputs"][0], {"unit": "N", "actuator": {"kind": "motor"}}]),
+            r"input u2: actuator kind 'motor' not understood",
+        ),
+        (
+            edit(
+                META,
+                inputs=[META["inputs"][0], {"unit": "N", "actuator": {"kind": "tendon", "offset_m": 0.1}}],
+            ),
+            r"input u2: the tendon actuator needs 'last_section'",
+        ),
     ],
 )
 def test_bad_sidecars_are_refused(tmp_path, meta, message):
