@@ -1,0 +1,104 @@
+"""Observation-space output error (`jaxsoft.identify.observation_error`) and synthetic
+experiments (`jaxsoft.synthetic.observe_rollout`).
+
+Protects: a synthetic experiment written to files and read back gives zero residuals at
+the true parameters, gain, lag and delay (inputs at 500 Hz, markers at 120 Hz); a wrong
+gain or delay does not; occluded samples are masked; the residuals' derivatives in kb,
+the gain, the lag and the delay match finite differences; a failed rollout gives inf.
+"""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsoft
+from jaxsoft.actuation import Channels, Tendon
+from jaxsoft.experiment import actuators_from_meta, load_experiment, write_experiment
+from jaxsoft.identify.observation_error import ObservedRun, observation_residuals
+from jaxsoft.observe import Calibration, Markers
+from jaxsoft.synthetic import observe_rollout
+
+MODEL = jaxsoft.PCC(n_sections=2)
+PARAMS = jaxsoft.Params(mass=[0.3, 0.3], kb=[1.0, 0.6], ke=[2000.0, 1500.0], rest_length=[0.35, 0.35],
+                        damping=[3.0, 3.0, 0.05, 0.05])  # fmt: skip
+CHANNELS = Channels(jnp.array([0.85]), jnp.array([0.0]), jnp.array([0.03]))
+CALIBRATION = Calibration(jnp.array([0.1, 0.2]), jnp.asarray(0.05), jnp.asarray(0.004))
+META = {
+    "n_sections": 2,
+    "section_mass_kg": [0.3, 0.3],
+    "section_lengths_m": [0.35, 0.35],
+    "markers": [{"section": 1, "fraction": 1.0}, {"section": 2, "fraction": 1.0, "offset_m": [0.0, 0.01]}],
+    "marker_noise_m": 1e-3,
+    "inputs": [{"unit": "N", "actuator": {"kind": "tendon", "offset_m": 0.03, "last_section": 2}}],
+}
+DT_U, T1 = 1 / 500, 0.4
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    t_u = np.arange(round(T1 / DT_U) + 1) * DT_U
+    u = (10.0 + 5.0 * np.sin(2 * np.pi * 2.0 * t_u))[:, None]
+    markers = Markers.create((0, 1), (1.0, 1.0), [[0.0, 0.0], [0.0, 0.01]])
+    actuators = (Tendon(jnp.asarray(0.03), 1),)
+    t, y, _ = observe_rollout(MODEL, PARAMS, actuators, u, DT_U, (markers,), obs_dt=1 / 120, t1=T1,
+                              channels=CHANNELS, calibration=CALIBRATION, n_sub=2)  # fmt: skip
+    path = tmp_path_factory.mktemp("exp") / "arm.csv"
+    write_experiment(path, t, y, META, t_u=t_u, u=u)
+    log = load_experiment(path)
+    actuators, _ = actuators_from_meta(log.meta, 2, "test")
+    return ObservedRun.of(log, actuators)
+
+
+Y0 = jnp.array([0.35, 0.35, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+
+_residuals = jax.jit(lambda *args: observation_residuals(MODEL, *args, 2))  # one compile for all tests
+
+
+def residuals(run, params=PARAMS, channels=CHANNELS, calibration=CALIBRATION):
+    return _residuals(params, channels, calibration, Y0, run)
+
+
+def test_zero_at_the_truth_and_not_elsewhere(run):
+    r = np.asarray(residuals(run))
+    # In noise stds: 1e-3 is 1 um, the Hermite interpolation between 2 ms input samples
+    # (the synthetic log was observed between its 1 ms RK4 steps).
+    assert r.shape == (run.y.size,) and np.max(np.abs(r)) < 1e-3
+    wrong_gain = dataclasses.replace(CHANNELS, gain=jnp.array([0.8]))
+    assert np.sqrt(np.mean(np.asarray(residuals(run, channels=wrong_gain)) ** 2)) > 0.5
+    no_delay = dataclasses.replace(CALIBRATION, delay=jnp.asarray(0.0))
+    assert np.sqrt(np.mean(np.asarray(residuals(run, calibration=no_delay)) ** 2)) > 0.1
+
+
+def test_occluded_samples_are_masked(run):
+    weight = run.weight.at[5, 2:4].set(0.0)
+    y = run.y.at[5, 2:4].set(123.0)  # whatever a masked sample holds
+    r = np.asarray(residuals(dataclasses.replace(run, weight=weight, y=y))).reshape(run.y.shape)
+    assert np.all(r[5, 2:4] == 0.0) and np.max(np.abs(r)) < 1e-3
+
+
+def test_derivatives_match_finite_differences(run):
+    """d r / d (kb_2, gain, lag, delay) by forward mode against central differences."""
+
+    def r_of(x):
+        params = PARAMS.replace(kb=PARAMS.kb.at[1].set(x[0]))
+        channels = Channels(x[1:2], CHANNELS.offset, x[2:3])
+        calibration = dataclasses.replace(CALIBRATION, delay=x[3])
+        return residuals(run, params, channels, calibration)
+
+    x = jnp.array([0.6, 0.85, 0.03, 0.004])
+    jac = np.asarray(jax.jacfwd(r_of)(x))
+    steps = [1e-5, 1e-6, 1e-6, 1e-6]
+    fd = np.stack([(np.asarray(r_of(x.at[j].add(h))) - np.asarray(r_of(x.at[j].add(-h)))) / (2 * h)
+                   for j, h in enumerate(steps)], axis=1)  # fmt: skip
+    scale = np.max(np.abs(fd), axis=0)
+    assert np.all(scale > 1.0)  # each variable moves the residuals
+    np.testing.assert_allclose(jac / scale, fd / scale, rtol=0, atol=1e-5)
+
+
+def test_failed_rollout_gives_inf(run):
+    crushing = dataclasses.replace(run, u=run.u * 1e6)
+    assert np.all(np.isinf(np.asarray(residuals(crushing))))
