@@ -18,6 +18,7 @@ import jaxsoft
 from jaxsoft.actuation import Channels, Tendon
 from jaxsoft.experiment import actuators_from_meta, load_experiment, write_experiment
 from jaxsoft.identify.observation_error import ObservedRun, observation_residuals
+from jaxsoft.identify.observation_fit import fit_observations
 from jaxsoft.observe import Calibration, Markers
 from jaxsoft.synthetic import observe_rollout
 
@@ -102,3 +103,18 @@ def test_derivatives_match_finite_differences(run):
 def test_failed_rollout_gives_inf(run):
     crushing = dataclasses.replace(run, u=run.u * 1e6)
     assert np.all(np.isinf(np.asarray(residuals(crushing))))
+
+
+def test_fit_recovers_kb_gain_and_lag_from_off_starts(run):
+    """Exact markers: kb 2x, the gain 1.5x and the lag 3x off are recovered, each inside
+    its 95 % interval (for 1 mm noise on 0.4 s of data: kb_2 within a factor 1.5)."""
+    start = PARAMS.replace(kb=PARAMS.kb * 2.0)
+    channels = Channels(CHANNELS.gain * 1.5, CHANNELS.offset, CHANNELS.lag * 3.0)
+    fit = fit_observations(MODEL, start, channels, CALIBRATION, Y0, run, free=("kb", "gain", "lag"), n_sub=2)
+    truth = {"kb": PARAMS.kb, "gain": CHANNELS.gain, "lag": CHANNELS.lag}
+    for name, value in truth.items():
+        np.testing.assert_allclose(fit.values[name], np.asarray(value), rtol=1e-3, err_msg=name)
+        low, high = fit.interval95(name)
+        assert np.all((low <= value) & (value <= high)) and np.all(high / low < 2.0), name
+    with pytest.raises(ValueError, match=r"cannot fit \['mass'\]"):
+        fit_observations(MODEL, start, channels, CALIBRATION, Y0, run, free=("mass",))
