@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.inputs import as_input_function
+from jaxsoft.kinematics import stored
 
 OK, NONFINITE, NONPOSITIVE_LENGTH = 0, 1, 2
 # No physical arm reaches 1e8 m, 1/m or their rates: a state beyond it has diverged.
@@ -75,7 +76,10 @@ def _rhs(model, params, tau_fn, n):
         q, qd = y_[:n], y_[n:]
         if isinstance(y_, list):
             tau = tau_fn(t_, jnp.stack(q), jnp.stack(qd))
-            return list(qd) + model.acceleration_parts(params, q, qd, [tau[j] for j in range(n)])
+            # Stored (computed once): else XLA re-evaluates the input inside every consumer of
+            # tau in the scalar program, which made a sinusoidal input cost 2.7x (issue 14).
+            tau = stored([tau[j] for j in range(n)], q[0])
+            return list(qd) + model.acceleration_parts(params, q, qd, tau)
         return jnp.concatenate([qd, model.acceleration(params, q, qd, tau_fn(t_, q, qd))])
 
     return f
@@ -140,7 +144,7 @@ def _step_count(dt, t1, save_every):
         raise ValueError(f"t1 must be a non-negative number of seconds, got {t1}")
     if int(save_every) != save_every or save_every < 1:
         raise ValueError(f"save_every must be a positive integer, got {save_every}")
-    n_steps = int(round(t1 / dt))
+    n_steps = int(np.rint(t1 / dt))
     if abs(n_steps * dt - t1) > 1e-9 * max(1.0, abs(t1)):
         raise ValueError(f"t1 = {t1} is not a whole number of steps dt = {dt}")
     if n_steps % save_every:
@@ -197,7 +201,7 @@ def simulate(
     step0 = jnp.asarray(step0, jnp.int32)
     if inputs is not None and not callable(inputs):
         inputs = as_input_function(inputs, n_joints, dt, dtype, t0)
-    static = dict(dt=dt, t1=t1, save_every=int(save_every), solver=solver, batched=bool(batched))
+    static = {"dt": dt, "t1": t1, "save_every": int(save_every), "solver": solver, "batched": bool(batched)}
     arrays = (params, q0, qd0, t0, step0)
     if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((arrays, inputs))):
         return _rollout(model, *arrays, inputs, **static)

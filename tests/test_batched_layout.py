@@ -28,7 +28,9 @@ def test_acceleration_parts_matches_acceleration(model):
             q = q.at[n:].set(0.0)
         a = model.acceleration(params, q, qd, tau)
         parts = model.acceleration_parts(params, list(q), list(qd), list(tau))
-        np.testing.assert_allclose(np.stack(parts), np.asarray(a), rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(a))))
+        np.testing.assert_allclose(
+            np.stack(parts), np.asarray(a), rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(a)))
+        )
 
 
 def test_acceleration_parts_rejects_wrong_sizes():
@@ -56,14 +58,18 @@ def test_batched_simulate_matches_array_layout_with_statuses():
 
     def run(s, batched):
         p = params.replace(kb=params.kb * s, ke=params.ke * s)
-        return simulate(model, p, q0, jnp.zeros(2 * n), inputs, dt=2e-3, t1=0.2, save_every=5, batched=batched)
+        return simulate(
+            model, p, q0, jnp.zeros(2 * n), inputs, dt=2e-3, t1=0.2, save_every=5, batched=batched
+        )
 
     array, scalar = (jax.jit(jax.vmap(lambda s, b=b: run(s, b)))(scale) for b in (False, True))
     assert [int(c) for c in array.status.code[:-1]] == [OK] * 3 and int(array.status.code[-1]) != OK
     np.testing.assert_array_equal(np.asarray(scalar.status.code), np.asarray(array.status.code))
     np.testing.assert_array_equal(np.asarray(scalar.status.step), np.asarray(array.status.step))
     np.testing.assert_allclose(np.asarray(scalar.q[:-1]), np.asarray(array.q[:-1]), rtol=1e-11, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(scalar.tau[:-1]), np.asarray(array.tau[:-1]), rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(scalar.tau[:-1]), np.asarray(array.tau[:-1]), rtol=1e-11, atol=1e-12
+    )
 
 
 def test_batched_simulate_gradient_matches_array_layout():
@@ -73,7 +79,9 @@ def test_batched_simulate_gradient_matches_array_layout():
 
     def loss(kb, batched):
         def one(s):
-            traj = simulate(model, params.replace(kb=kb * s), q0, jnp.zeros(2 * n), dt=2e-3, t1=0.1, batched=batched)
+            traj = simulate(
+                model, params.replace(kb=kb * s), q0, jnp.zeros(2 * n), dt=2e-3, t1=0.1, batched=batched
+            )
             return jnp.sum(traj.q[:, n:] ** 2)
 
         return jnp.sum(jax.vmap(one)(scale))
@@ -92,10 +100,31 @@ def test_rk4_stages_as_a_scan_equal_the_unrolled_stages(batched):
     q, qd, _ = random_state(np.random.default_rng(7), 2)
     y = jnp.concatenate([q, qd])
     y = [y[j] for j in range(8)] if batched else y
-    tau_fn = lambda t, q_, qd_: jnp.sin(3.0 * t) * jnp.ones(4)  # noqa: E731  time-dependent input
+    tau_fn = lambda t, q_, qd_: jnp.sin(3.0 * t) * jnp.ones(4)
     steps = [
-        jax.jit(lambda y_, s=s: rk4_step(model, params, y_, 0.1, 2e-3, tau_fn, scan_stages=s))(y) for s in (False, True)
+        jax.jit(lambda y_, s=s: rk4_step(model, params, y_, 0.1, 2e-3, tau_fn, scan_stages=s))(y)
+        for s in (False, True)
     ]
     unrolled, scanned = (np.stack(v) if batched else np.asarray(v) for v in steps)
     assert np.max(np.abs(unrolled - np.asarray(jnp.stack(y) if batched else y))) > 1e-6  # the step moves
     np.testing.assert_allclose(scanned, unrolled, rtol=1e-13, atol=1e-14)
+
+
+def test_batched_layout_stores_the_input_once():
+    """The input reaches `acceleration_parts` divided by a runtime 1 (`kinematics.stored`): else
+    XLA re-evaluates it inside every consumer of the scalar program (2.7x for a sinusoid, issue 14)."""
+    from jaxsoft.integrate import _rhs
+
+    class Echo(PCC):  # returns the forces it receives as the accelerations
+        def acceleration_parts(self, params, q, qd, tau):
+            return list(tau)
+
+    tau_fn = lambda t, q, qd: jnp.stack([jnp.sin(t * q[0]), jnp.cos(t)])
+    f = _rhs(Echo(1), Params.soft_arm(1), tau_fn, 2)
+    closed = jax.make_jaxpr(lambda t, y: f(t, [y[j] for j in range(4)]))(0.1, jnp.ones(4))
+    producer = {v: eqn.primitive.name for eqn in closed.jaxpr.eqns for v in eqn.outvars}
+    assert [producer[v] for v in closed.jaxpr.outvars[2:]] == ["div", "div"]
+    t, y = 0.1, jnp.asarray([0.3, 2.0, 0.5, -1.0])
+    np.testing.assert_array_equal(
+        np.asarray(f(t, [y[j] for j in range(4)])[2:]), np.asarray(tau_fn(t, y[:2], y[2:]))
+    )
