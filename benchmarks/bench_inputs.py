@@ -3,8 +3,9 @@
 The 3-section PCC arm in float32, a batch of rollouts (each its own initial state and its own
 input), RK4 at dt = 1 ms. One row per input kind, timed interleaved (round r runs every kind once)
 so that the machine's load hits all alike; the figures are the median rollout-steps/s (and those of
-the fastest round, the least disturbed on a shared machine) and the ratio to the unforced rollout of
-the same run:
+the fastest round, the least disturbed on a shared machine), the process's CPU time per rollout-step
+(what tracks the work done when other jobs share the cores), and their ratios to the unforced
+rollout of the same run:
 
 - `none`: no input (the reference);
 - `callable`: sinusoids of `jaxsoft.control` (`stack` of `sinusoid`s), each rollout its own phase;
@@ -131,25 +132,28 @@ def main():
         print(f"compiled {name} in {compile_s[name]:.1f} s", flush=True)
 
     names += [f"{kind}_unstored" for kind in unstored]
-    walls = {name: [] for name in names}
+    walls, cpus = {name: [] for name in names}, {name: [] for name in names}
     for _ in range(rounds):
         for name in names:
-            start = time.perf_counter()
+            start, cpu = time.perf_counter(), time.process_time()
             jax.block_until_ready(compiled[name](q0, phase))
             walls[name].append(time.perf_counter() - start)
+            cpus[name].append(time.process_time() - cpu)
     rate = {name: batch * n_steps / statistics.median(w) for name, w in walls.items()}
+    # CPU time of this process (all its threads) per rollout-step: on a shared machine, the work done.
+    cpu_ns = {name: 1e9 * statistics.median(c) / (batch * n_steps) for name, c in cpus.items()}
     best = {name: batch * n_steps / min(w) for name, w in walls.items()}  # the least disturbed round
     # `stored` divides by exactly 1; XLA's fusion choices may still round differently.
     same = {kind: float(jnp.max(jnp.abs(final[kind] - final[f"{kind}_unstored"]))) for kind in unstored}
 
     print(f"jaxsoft input-kind benchmark: PCC(3) float32, batch {batch} x {n_steps} RK4 steps, batched layout, "
           f"jax {jax.__version__}, {platform.machine()}, {os.cpu_count()} CPUs, {jax.devices()[0]}")  # fmt: skip
-    print(
-        f"{'input':20s} {'rollout-steps/s':>16s} {'cost over none':>15s} {'best round':>11s} {'cost':>7s} {'compile s':>10s}"
-    )
+    print(f"{'input':20s} {'rollout-steps/s':>16s} {'cost over none':>15s} {'best round':>11s} {'cost':>7s} "
+          f"{'cpu ns':>7s} {'cost':>7s} {'compile s':>10s}")  # fmt: skip
     for name in names:
         print(f"{name:20s} {rate[name]:16.4g} {rate['none'] / rate[name] - 1:+14.1%} {best[name]:11.4g} "
-              f"{best['none'] / best[name] - 1:+6.1%} {compile_s[name]:10.1f}")  # fmt: skip
+              f"{best['none'] / best[name] - 1:+6.1%} {cpu_ns[name]:7.1f} {cpu_ns[name] / cpu_ns['none'] - 1:+6.1%} "
+              f"{compile_s[name]:10.1f}")  # fmt: skip
     for kind, difference in same.items():
         print(f"{kind}: max |stored - unstored| of the final states = {difference:.3g}")
     record = {
@@ -175,9 +179,12 @@ def main():
         "cost_over_unforced": {name: rate["none"] / rate[name] - 1 for name in names},
         "best_round_rollout_steps_per_s": best,
         "best_round_cost_over_unforced": {name: best["none"] / best[name] - 1 for name in names},
+        "cpu_ns_per_rollout_step": cpu_ns,
+        "cpu_cost_over_unforced": {name: cpu_ns[name] / cpu_ns["none"] - 1 for name in names},
         "compile_s": compile_s,
         "max_abs_difference_stored_vs_unstored": same,
         "walls_s": walls,
+        "cpu_s": cpus,
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(record, indent=2) + "\n")

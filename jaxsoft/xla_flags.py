@@ -1,4 +1,13 @@
-"""Opt-in: ask XLA's CPU compiler to emit small loops as single kernels.
+"""XLA CPU settings made before JAX starts its backend: the thread pool, small-loop kernels, devices.
+
+By default (`use_one_pool_thread`, at `import jaxsoft`) XLA's CPU thread pool gets one
+thread, unless the user sets `PJRT_NPROC`, `NPROC` or `XLA_FLAGS`: the kernels of one
+rollout are too small to share across cores, and handing them between threads made a
+single trajectory 1.5x slower on two cores than pinned to one (issue 14). Splitting the
+CPU into one device per core (`use_one_cpu_device_per_core`, for batches) gives the
+pool back its default size.
+
+Opt-in: ask XLA's CPU compiler to emit small loops as single kernels.
 
 XLA's CPU thunk runtime dispatches every fused kernel of a loop body separately,
 which costs more than the arithmetic of a 3-section arm. Its small-while-loop pass
@@ -37,6 +46,29 @@ def enable_small_loop_kernels():
     return True
 
 
+POOL_SIZE = "PJRT_NPROC"  # read by XLA's CPU client when the backend starts (also `NPROC`)
+_POOL_SET_HERE = "_JAXSOFT_SET_PJRT_NPROC"  # marks a pool size jaxsoft chose, not the user
+
+
+def use_one_pool_thread():
+    """Give XLA's CPU thread pool one thread (`PJRT_NPROC=1`) where that can still take effect
+    and the user chose nothing: `PJRT_NPROC`, `NPROC` and `XLA_FLAGS` unset, backend not
+    started. Returns whether the pool has one thread by jaxsoft's choice."""
+    if os.environ.get(_POOL_SET_HERE) == "1" and os.environ.get(POOL_SIZE) == "1":
+        return True
+    if any(os.environ.get(name) for name in (POOL_SIZE, "NPROC", "XLA_FLAGS")) or _backend_started():
+        return False
+    os.environ[POOL_SIZE] = "1"
+    os.environ[_POOL_SET_HERE] = "1"
+    return True
+
+
+def _default_pool_size():
+    """Undo `use_one_pool_thread` (batches over several devices keep XLA's default pool)."""
+    if os.environ.pop(_POOL_SET_HERE, None) == "1" and os.environ.get(POOL_SIZE) == "1":
+        del os.environ[POOL_SIZE]
+
+
 DEVICE_COUNT = "xla_force_host_platform_device_count"
 
 
@@ -46,11 +78,12 @@ def use_one_cpu_device_per_core():
     rollout-steps/s of a single CPU device on the 2-core machine (506k against 342k,
     `benchmarks/results/montecarlo_devices_{2,1}.json`; XLA runs the small kernels of
     one device mostly on one core). Only where it can still take effect: the
-    backend not started and `XLA_FLAGS` naming no device count. Returns the count in effect
-    (None if unknown)."""
+    backend not started and `XLA_FLAGS` naming no device count; the thread pool then keeps
+    XLA's default size (see `use_one_pool_thread`). Returns the count in effect (None if unknown)."""
     flags = os.environ.get("XLA_FLAGS", "")
     if DEVICE_COUNT in flags or _backend_started():
         return None
+    _default_pool_size()
     count = os.cpu_count() or 1
     os.environ["XLA_FLAGS"] = f"{flags} --{DEVICE_COUNT}={count}".strip()
     return count

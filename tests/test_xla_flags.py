@@ -39,7 +39,9 @@ DEVICES = (
 def _devices(**env):
     environment = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAXSOFT_XLA_FLAGS")}
     environment.update(env, JAX_PLATFORMS="cpu")
-    result = subprocess.run([sys.executable, "-c", DEVICES], env=environment, capture_output=True, text=True, check=True)
+    result = subprocess.run(
+        [sys.executable, "-c", DEVICES], env=environment, capture_output=True, text=True, check=True
+    )
     return result.stdout.split()
 
 
@@ -66,7 +68,46 @@ def test_cli_compilation_cache_folder_and_opt_out(tmp_path):
 
     def folder(value):
         env = dict(environment, JAXSOFT_CACHE_DIR=value, JAX_PLATFORMS="cpu")
-        return subprocess.run([sys.executable, "-c", CACHE], env=env, capture_output=True, text=True, check=True).stdout.strip()
+        return subprocess.run(
+            [sys.executable, "-c", CACHE], env=env, capture_output=True, text=True, check=True
+        ).stdout.strip()
 
     assert folder(str(tmp_path / "xla")) == str(tmp_path / "xla")
     assert folder("off") in ("None", "")
+
+
+POOL = (
+    "import os, jaxsoft, jax; jax.numpy.zeros(1).block_until_ready(); "
+    "names = [open(f'/proc/self/task/{t}/comm').read() for t in os.listdir('/proc/self/task')]; "
+    "print(os.environ.get('PJRT_NPROC'), sum(n.startswith('tf_XLAEigen') for n in names))"
+)
+
+
+def _pool(script=POOL, **env):
+    environment = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("XLA_FLAGS", "JAXSOFT_XLA_FLAGS", "PJRT_NPROC", "NPROC")
+    }
+    environment = {k: v for k, v in environment.items() if not k.startswith("_JAXSOFT")}
+    environment.update(env, JAX_PLATFORMS="cpu")
+    result = subprocess.run(
+        [sys.executable, "-c", script], env=environment, capture_output=True, text=True, check=True
+    )
+    return result.stdout.split()
+
+
+def test_import_gives_xla_one_pool_thread_unless_the_user_chose():
+    """One thread in XLA's CPU pool by default (issue 14); a user's PJRT_NPROC or XLA_FLAGS is kept."""
+    assert _pool() == ["1", "1"]
+    assert _pool(PJRT_NPROC="2") == ["2", "2"]
+    assert _pool(XLA_FLAGS="--xla_cpu_multi_thread_eigen=true")[0] == "None"
+
+
+def test_one_device_per_core_keeps_the_default_pool():
+    script = POOL.replace(
+        "import os, jaxsoft, jax;",
+        "import os, jaxsoft, jax; jaxsoft.xla_flags.use_one_cpu_device_per_core();",
+    )
+    assert _pool(script)[0] == "None"
+    assert int(_pool(script)[1]) == os.cpu_count()
