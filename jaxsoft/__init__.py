@@ -6,24 +6,24 @@ from jaxsoft.xla_flags import use_one_pool_thread as _use_one_pool_thread
 _use_one_pool_thread()  # before the opt-in below, which writes XLA_FLAGS
 _enable_small_loop_kernels()
 
-from jaxsoft import control as control
-from jaxsoft import paper as paper
-from jaxsoft.control import ComputedTorque as ComputedTorque
-from jaxsoft.identify import FitResult as FitResult
-from jaxsoft.identify import fit as fit
 from jaxsoft.inputs import InputTable as InputTable
 from jaxsoft.integrate import Status as Status
 from jaxsoft.integrate import Trajectory as Trajectory
 from jaxsoft.integrate import simulate as simulate
+from jaxsoft.models import ContinuumModel as ContinuumModel
+from jaxsoft.models import EnergyTerms as EnergyTerms
+from jaxsoft.models import Paper2007 as Paper2007
+from jaxsoft.models import PCC as PCC
+from jaxsoft.params import Params as Params
+from jaxsoft.mc import montecarlo as montecarlo
 from jaxsoft.integrate import simulate_in_chunks as simulate_in_chunks
+from jaxsoft.control import ComputedTorque as ComputedTorque
+from jaxsoft import control as control
+from jaxsoft import paper as paper
+from jaxsoft.identify import FitResult as FitResult
+from jaxsoft.identify import fit as fit
 from jaxsoft.io import Log as Log
 from jaxsoft.io import LogError as LogError
 from jaxsoft.io import load_log as load_log
 from jaxsoft.io import load_logs as load_logs
 from jaxsoft.io import write_log as write_log
-from jaxsoft.mc import montecarlo as montecarlo
-from jaxsoft.models import PCC as PCC
-from jaxsoft.models import ContinuumModel as ContinuumModel
-from jaxsoft.models import EnergyTerms as EnergyTerms
-from jaxsoft.models import Paper2007 as Paper2007
-from jaxsoft.params import Params as Params
