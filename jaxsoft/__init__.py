@@ -1,7 +1,9 @@
 """jaxsoft: differentiable dynamics and identification of planar extensible continuum arms."""
 
 from jaxsoft.xla_flags import enable_small_loop_kernels as _enable_small_loop_kernels
+from jaxsoft.xla_flags import use_one_pool_thread as _use_one_pool_thread
 
+_use_one_pool_thread()  # before the opt-in below, which writes XLA_FLAGS
 _enable_small_loop_kernels()
 
 from jaxsoft.inputs import InputTable as InputTable
