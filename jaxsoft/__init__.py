@@ -27,3 +27,15 @@ from jaxsoft.io import LogError as LogError
 from jaxsoft.io import load_log as load_log
 from jaxsoft.io import load_logs as load_logs
 from jaxsoft.io import write_log as write_log
+from jaxsoft.observe import Calibration as Calibration
+from jaxsoft.observe import Joints as Joints
+from jaxsoft.observe import Markers as Markers
+from jaxsoft.observe import Pose as Pose
+from jaxsoft.observe import observe as observe
+from jaxsoft.inversion import invert_markers as invert_markers
+from jaxsoft.actuation import Actuation as Actuation
+from jaxsoft.actuation import Chamber as Chamber
+from jaxsoft.actuation import Channels as Channels
+from jaxsoft.actuation import Tendon as Tendon
+from jaxsoft.experiment import load_experiment as load_experiment
+from jaxsoft.experiment import write_experiment as write_experiment
