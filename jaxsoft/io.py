@@ -3,7 +3,8 @@
 CSV layout: a header row naming the columns `t, d1..dN, kappa1..kappaN, tau1..tau2N`
 (optionally `dd1..ddN, dkappa1..dkappaN` for the joint rates), column order free, extra
 columns ignored, one row per sample. All quantities in SI units: s, m, 1/m, N and N m^2.
-The sidecar is the log's path with the suffix `.json` (or `.toml`): `n_sections`,
+The sidecar (`find_sidecar`) is the file given for the log (`sidecar=`, `--sidecar`, a job's
+`sidecar` key), else the log's path with the suffix `.json`, else `.toml`: `n_sections`,
 `section_mass_kg` (or `mass`), `gravity_m_s2` (or `gravity`), optional `units`,
 `measurement_noise` (`{d_std_m, kappa_std_per_m}`, or `noise_std`: one value per joint)
 and anything else (kept in `Log.meta`). NPZ logs hold arrays `t`, `q`, `tau`, optional `qd`.
@@ -102,6 +103,31 @@ def column_names(n_sections, with_rates=False):
 def sidecar_path(path):
     """The metadata sidecar of a log: the same stem with suffix `.json`."""
     return Path(path).with_suffix(".json")
+
+
+SIDECAR_FORMATS = {".json": "JSON", ".toml": "TOML"}
+
+
+def find_sidecar(path, sidecar=None):
+    """The metadata file of the log at `path`, by the lookup rule: `sidecar` if given (it
+    must exist and end in `.json` or `.toml`), else `<path without suffix>.json` beside the
+    log, else `.toml`, else None (no metadata).
+
+    **Raises:** `FileNotFoundError` for a given `sidecar` that does not exist; `LogError`
+    for one whose suffix is neither `.json` nor `.toml`.
+    """
+    if sidecar is None:
+        found = [c for c in (Path(path).with_suffix(s) for s in SIDECAR_FORMATS) if c.is_file()]
+        return found[0] if found else None
+    sidecar = Path(sidecar)
+    if sidecar.suffix.lower() not in SIDECAR_FORMATS:
+        raise LogError(
+            f"sidecar {sidecar} of {path}: the format is read from the suffix, .json or .toml "
+            f"(got {sidecar.suffix or 'none'})"
+        )
+    if not sidecar.is_file():
+        raise FileNotFoundError(f"sidecar {sidecar} not found (given for {path})")
+    return sidecar
 
 
 def write_atomic(path, data, force=False):
@@ -220,9 +246,18 @@ def _meta_array(log, keys, size):
     return array
 
 
-def load_logs(paths, sidecar=None):
-    """`load_log` for each path; all logs must have the same number of sections."""
-    logs = [load_log(path, sidecar=sidecar) for path in paths]
+def load_logs(paths, sidecar=None, sidecars=None):
+    """`load_log` for each path; all logs must have the same number of sections.
+    `sidecar`: one metadata file for every log; `sidecars`: one per path (None entries:
+    the lookup rule of `find_sidecar`)."""
+    paths = list(paths)
+    if sidecars is None:
+        sidecars = [sidecar] * len(paths)
+    elif sidecar is not None or len(sidecars) != len(paths):
+        raise ValueError(
+            f"give sidecar or one sidecars entry per log ({len(paths)}), got {sidecar}, {sidecars}"
+        )
+    logs = [load_log(path, sidecar=side) for path, side in zip(paths, sidecars, strict=True)]
     if not logs:
         raise LogError("no log given")
     counts = {log.source: log.n_sections for log in logs}
@@ -236,8 +271,9 @@ def load_log(path, sidecar=None):
 
     **Arguments:**
     - `path`: `.csv` (header row, see the module docstring) or `.npz`.
-    - `sidecar`: metadata file (JSON or TOML); default: the log's path with `.json`,
-      else `.toml`, else none (then the section count comes from the columns).
+    - `sidecar`: metadata file (`.json` or `.toml`); default: the log's path with `.json`,
+      else `.toml`, else none (then the section count comes from the columns); see
+      `find_sidecar`.
 
     **Returns:** a `Log`. **Raises:** `LogError` naming the file, line or column;
     `FileNotFoundError` if `path` does not exist.
@@ -256,15 +292,9 @@ def load_log(path, sidecar=None):
 
 
 def _read_sidecar(path, sidecar):
+    sidecar = find_sidecar(path, sidecar)
     if sidecar is None:
-        candidates = [path.with_suffix(".json"), path.with_suffix(".toml")]
-        found = [c for c in candidates if c.is_file()]
-        if not found:
-            return {}
-        sidecar = found[0]
-    sidecar = Path(sidecar)
-    if not sidecar.is_file():
-        raise FileNotFoundError(f"sidecar {sidecar} not found")
+        return {}
     try:
         raw = sidecar.read_bytes()
         if sidecar.suffix.lower() == ".toml":
@@ -272,9 +302,7 @@ def _read_sidecar(path, sidecar):
         else:
             meta = json.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError, tomllib.TOMLDecodeError) as error:
-        raise LogError(
-            f"{sidecar}: not valid {sidecar.suffix.lstrip('.').upper() or 'JSON'}: {error}"
-        ) from None
+        raise LogError(f"{sidecar}: not valid {SIDECAR_FORMATS[sidecar.suffix.lower()]}: {error}") from None
     if not isinstance(meta, dict):
         raise LogError(f"{sidecar}: expected an object of metadata keys, got {type(meta).__name__}")
     return _check_meta(meta, sidecar)
@@ -506,4 +534,6 @@ def _validate(log):
     bad = np.argwhere(lengths <= 0)
     if bad.size:
         row, col = bad[0]
-        raise LogError(f"{path}: section length d{col + 1} = {float(lengths[row, col])!r} <= 0 at sample {row}")
+        raise LogError(
+            f"{path}: section length d{col + 1} = {float(lengths[row, col])!r} <= 0 at sample {row}"
+        )

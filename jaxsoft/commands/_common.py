@@ -1,4 +1,4 @@
-"""Arguments every `jaxsoft` command shares: `--quiet` and `--help-config`."""
+"""Arguments `jaxsoft` commands share: `--quiet`, `--help-config` and `--sidecar`."""
 
 from __future__ import annotations
 
@@ -24,3 +24,29 @@ class _HelpConfig(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         print(self.schema.describe())
         parser.exit(0)
+
+
+def sidecar_argument(parser):
+    """Add `--sidecar PATH` (repeatable) for the LOG arguments; `sidecars_for` pairs them."""
+    parser.add_argument(
+        "--sidecar",
+        action="append",
+        metavar="PATH",
+        help="metadata file (.json or .toml) of the LOG arguments, for logs whose sidecar is not "
+        "<log>.json or <log>.toml: once for all LOGs, or once per LOG in order",
+    )
+
+
+def sidecars_for(logs, sidecars):
+    """The sidecar of each of `logs` from `--sidecar` values (None: the lookup rule)."""
+    if not sidecars:
+        return [None] * len(logs)
+    if not logs:
+        raise ValueError("--sidecar is for LOG arguments, and none is given (in a job file: "
+                         'logs = [{ path = "...", sidecar = "..." }])')  # fmt: skip
+    if len(sidecars) == 1:
+        return sidecars * len(logs)
+    if len(sidecars) != len(logs):
+        raise ValueError(f"--sidecar given {len(sidecars)} times for {len(logs)} LOGs: give it once (for all) "
+                         "or once per LOG")  # fmt: skip
+    return list(sidecars)

@@ -3,12 +3,13 @@ metrics and plots. The job file's layout is `SCHEMA` (`jaxsoft identify --help-c
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from jaxsoft.commands._common import common_arguments
+from jaxsoft.commands._common import common_arguments, sidecar_argument, sidecars_for
 from jaxsoft.config import NON_NEGATIVE, POSITIVE, field_spec
 from jaxsoft.identify.parameterization import FITTABLE
 from jaxsoft.outputs import check_output_folder
@@ -19,6 +20,7 @@ from jaxsoft.schema import (
     Names,
     Number,
     Pair,
+    Spec,
     Table,
     Text,
     Vector,
@@ -32,6 +34,36 @@ OUTPUTS = ("params.json", "metrics.json", "loss.png")
 OUTPUT_PATTERNS = tuple(
     f"{kind}_*.png" for kind in ("fit", "residuals", "open_loop", "holdout", "validation")
 )
+
+
+@dataclasses.dataclass(frozen=True)
+class LogFiles(Spec):
+    """Distinct log paths, each a string or a table `{ path = "log.csv", sidecar = "meta.json" }`
+    (for a log whose sidecar is not `<log>.json|.toml`); checked as `[(path, sidecar or None)]`."""
+
+    def kind(self):
+        return 'list of paths or { path = "...", sidecar = "..." } tables'
+
+    def check(self, value, where, ctx):
+        if not isinstance(value, list):
+            example = value if isinstance(value, str) else "log.csv"
+            raise ConfigError(f'{where} must be a list of file paths, e.g. ["{example}"], got {value!r}')
+        entries = []
+        for i, entry in enumerate(value):
+            if isinstance(entry, str):
+                entries.append((entry, None))
+                continue
+            if (not isinstance(entry, dict) or set(entry) - {"path", "sidecar"} or not isinstance(entry.get("path"), str)
+                    or not isinstance(entry.get("sidecar", ""), str)):  # fmt: skip
+                raise ConfigError(
+                    f'{where} #{i + 1} must be a path or a table {{ path = "log.csv", sidecar = "meta.json" }}, '
+                    f"got {entry!r}"
+                )
+            entries.append((entry["path"], entry.get("sidecar")))
+        paths = [path for path, _ in entries]
+        if len(set(paths)) != len(paths):
+            raise ConfigError(f"{where}: file paths must be distinct, got {paths}")
+        return entries
 
 
 def _fields_table(doc):
@@ -67,9 +99,9 @@ SCHEMA = Table(
     "an identification job (`jaxsoft identify --config JOB.toml`); see identify/README.md",
     keys={
         "description": Text("what the job is"),
-        "logs": Names("logs to fit (CSV or NPZ + sidecar), relative to the job file; LOG arguments are added",
-                      what="file paths", allow_empty=True, default=[]),
-        "validate": Names("logs predicted open loop, not fitted", what="file paths", allow_empty=True, default=[]),
+        "logs": LogFiles("logs to fit (CSV or NPZ + sidecar), relative to the job file; LOG arguments are added",
+                         default=[]),
+        "validate": LogFiles("logs predicted open loop, not fitted", default=[]),
         "model": Choice("model fitted (--model)", choices=("PCC", "Paper2007"), default="PCC"),
         "free": Names("fitted Params fields, all entries of each (--free)", choices=FITTABLE,
                       what="Params fields", default=DEFAULT_FREE),
@@ -120,6 +152,7 @@ def register(subparsers):
     )
     parser.add_argument("logs", nargs="*", metavar="LOG", help="log files (added to the job file's logs)")
     parser.add_argument("--config", help="job file (TOML, see identify/README.md and --help-config)")
+    sidecar_argument(parser)
     parser.add_argument("--free", help="comma-separated fitted fields, e.g. kb,ke,rest_length,damping")
     parser.add_argument("--model", choices=("PCC", "Paper2007"), help="model (default PCC)")
     parser.add_argument("--holdout", type=float, help="fraction at the end of each log predicted, not fitted")
@@ -142,7 +175,9 @@ def interrupted(args):
 def load_job(path, args=None):
     """Read and check a job file (`SCHEMA`; None: an empty job) merged with the command-line
     options in `args`: `{logs, validate, model, free, fixed, init, bounds, priors, fit}`, with
-    log paths resolved relative to the job file, and `raw` (the merged TOML values, for
+    log paths resolved relative to the job file, `log_sidecars` and `validate_sidecars` (the
+    `sidecar` of each entry of `logs` and `validate`, resolved likewise; None: the lookup
+    rule of `jaxsoft.io.find_sidecar`), and `raw` (the merged TOML values, for
     `check_job_shapes`, which checks the shapes once the logs give N)."""
     raw = {} if path is None else read_toml(path)
     where = path or "command line"
@@ -165,8 +200,13 @@ def load_job(path, args=None):
     job = check(raw | options, SCHEMA, where)
     job["raw"] = raw | options
     base = Path(path).parent if path else Path(".")
-    for key in ("logs", "validate"):
-        job[key] = [str(p) if Path(p).is_absolute() else str((base / p).resolve()) for p in job[key]]
+
+    def resolve(p):
+        return None if p is None else str(p) if Path(p).is_absolute() else str((base / p).resolve())
+
+    for key, sidecars in (("logs", "log_sidecars"), ("validate", "validate_sidecars")):
+        job[sidecars] = [resolve(side) for _, side in job[key]]
+        job[key] = [resolve(p) for p, _ in job[key]]
     return job
 
 
@@ -207,8 +247,8 @@ def run(args) -> int:
     if not paths:
         raise ValueError("no log given (pass LOG files or a --config job file with logs = [...])")
     progress(f"loading {len(paths) + len(job['validate'])} log(s)")
-    logs = load_logs(paths)
-    validate = load_logs(job["validate"]) if job["validate"] else []
+    logs = load_logs(paths, sidecars=sidecars_for(args.logs, args.sidecar) + job["log_sidecars"])
+    validate = load_logs(job["validate"], sidecars=job["validate_sidecars"]) if job["validate"] else []
     job = check_job_shapes(job, logs, args.config or "command line")
     rest_length = job["init"].get("rest_length", job["fixed"].get("rest_length"))
     early = [w for log in logs + validate for w in check_log(log, rest_length=rest_length)]

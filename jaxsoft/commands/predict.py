@@ -6,6 +6,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from jaxsoft.commands._common import sidecar_argument, sidecars_for
+
 
 def register(subparsers):
     parser = subparsers.add_parser(
@@ -17,6 +19,7 @@ def register(subparsers):
     )
     parser.add_argument("logs", nargs="+", metavar="LOG", help="log files (CSV or NPZ with a sidecar)")
     parser.add_argument("--params", required=True, help="parameter file (params.json of a fit)")
+    sidecar_argument(parser)
     parser.add_argument(
         "--initial",
         choices=("fit", "log", "rest"),
@@ -45,7 +48,7 @@ def run(args) -> int:
     from jaxsoft.io import load_logs
 
     model, params = load_params(args.params)
-    logs = load_logs(args.logs)
+    logs = load_logs(args.logs, sidecars=sidecars_for(args.logs, args.sidecar))
     if logs[0].n_sections != model.n_sections:
         raise ValueError(
             f"{args.params} is for {model.n_sections} sections, {args.logs[0]} has {logs[0].n_sections}"
