@@ -57,6 +57,8 @@ PROGRAMS = ("chirp", "sag", "decay", "steps", "multisine")
 # Input ranges of the bundled chirp (f in N, M in N m), used by the other programs.
 F_SCALE = np.array([500.0, 300.0, 150.0])
 M_SCALE = np.array([3.0, 1.5, 0.6])
+# Held couples of `decay` (N m): about straight against gravity, so the release swings ~1 1/m.
+DECAY_COUPLE = np.array([4.5, 2.25, 0.9])
 
 
 def load_recipe(path=RECIPE):
@@ -93,7 +95,7 @@ def program_inputs(name, t, seed):
         return zeros, zeros.copy()
     if name == "decay":
         held = (t < RELEASE_S)[:, None].astype(float)
-        return held * F_SCALE, held * M_SCALE * 3.0
+        return held * F_SCALE, held * DECAY_COUPLE
     if name == "steps":
         hold_s = 1.0
         levels = rng.uniform(-1.0, 1.0, (int(np.ceil(t[-1] / hold_s)) + 1, 6))
@@ -339,8 +341,8 @@ def make_log(recipe, program, duration=10.0, seed=0, progress=None):
 DESCRIPTIONS = {
     "chirp": "the bundled chirp log's inputs (recovered from its generalized forces), from rest",
     "sag": "gravity only, released straight and at rest at t = 0 (no inputs)",
-    "decay": f"axial forces {F_SCALE.tolist()} N and couples {(M_SCALE * 3.0).tolist()} N m (bent up) held from "
-    f"rest, released at t = {RELEASE_S} s: free decay",
+    "decay": f"axial forces {F_SCALE.tolist()} N and couples {DECAY_COUPLE.tolist()} N m held (the arm about "
+    f"straight against gravity), released at t = {RELEASE_S} s: free decay",
     "steps": "held levels of f and M per section, uniform random in +-[500, 300, 150] N and +-[6, 3, 1.2] N m, "
     "new every 1 s (zero for the first second), from rest",
     "multisine": "per input 5 sines of random frequency 0.2-4 Hz and phase, ramped in over 0.5 s, from rest",
