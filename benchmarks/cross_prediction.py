@@ -123,8 +123,14 @@ def run_row(fit_path, log_paths, job_path, damping):
         "message": result.message,
         "iterations": int(result.iterations),
         "chi2_per_dof": result.metrics.get("chi2_per_dof"),
+        "chosen_damping": "viscous" if selection is None else selection.chosen,
+        "selection": None
+        if selection is None
+        else {"reason": selection.reason, "candidates": selection.rows},
         "params": {
-            name: np.asarray(getattr(result.params, name)).tolist() for name in ("kb", "ke", "damping")
+            name: np.asarray(getattr(result.params, name)).tolist()
+            for name in ("kb", "ke", "damping", "rayleigh", "loss_time")
+            if hasattr(result.params, name)
         },
         "kb_relative_error": None if expected is None else (kb / np.asarray(expected) - 1).tolist(),
         "warnings": list(result.warnings),
