@@ -59,12 +59,7 @@ def job_settings(job_path, damping):
 
     job = load_job(job_path)
     if damping != "viscous":
-        spec = SCHEMA.keys["fit"].keys.get("damping")
-        if spec is None:
-            raise SystemExit(
-                f"--damping {damping}: this jaxsoft has no [fit] damping key (the dissipation models are "
-                "not merged yet); use --damping viscous"
-            )
+        spec = SCHEMA.keys["fit"].keys["damping"]
         names = [name.strip() for name in damping.split(",")]
         job["fit"]["damping"] = spec.check(names, "--damping", {})
         job["raw"].setdefault("fit", {})["damping"] = names
@@ -80,8 +75,8 @@ def run_row(fit_path, log_paths, job_path, damping):
 
     jax.config.update("jax_enable_x64", True)
     from jaxsoft.commands.identify import check_job_shapes
-    from jaxsoft.identify import fit
     from jaxsoft.identify.predict import predict
+    from jaxsoft.identify.selection import fit_or_select
     from jaxsoft.io import load_log, load_logs
     from jaxsoft.models import PCC, Paper2007
 
@@ -94,14 +89,7 @@ def run_row(fit_path, log_paths, job_path, damping):
     candidates = options.pop("damping", None)
     settings = {"model": model, "free": job["free"], "fixed": job["fixed"] or None, "init": job["init"] or None,
                 "bounds": job["bounds"] or None, "priors": job["priors"] or None} | options  # fmt: skip
-    selection = None
-    if candidates is None:  # today's joint viscous damping, as the job states it
-        result = fit([fitted], **settings)
-    else:  # one candidate is one fit; several (auto) are fitted and one is picked by hold-out error
-        from jaxsoft.identify import select_damping
-
-        selection = select_damping([fitted], candidates, **settings)
-        result = selection.result
+    result, selection = fit_or_select([fitted], candidates, **settings)
     fit_s, fit_cpu_s = time.perf_counter() - begin, time.process_time() - cpu
     logs = load_logs(log_paths)
     begin = time.perf_counter()

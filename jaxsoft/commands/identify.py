@@ -148,7 +148,8 @@ SCHEMA = Table(
 )  # fmt: skip
 
 
-FIT_KEYS = tuple(SCHEMA.keys["fit"].keys)  # the [fit] keys: keyword arguments of `fit` (damping: of the command)
+# The [fit] keys: keyword arguments of `fit` (damping: of `fit_or_select`).
+FIT_KEYS = tuple(SCHEMA.keys["fit"].keys)
 
 
 def register(subparsers):
@@ -251,11 +252,9 @@ def run(args) -> int:
 
     use_one_cpu_device_per_core()  # the fit's rollouts are spread over the devices
     jax.config.update("jax_enable_x64", True)
-    from jaxsoft.identify import fit, select_damping
     from jaxsoft.identify.report import write_outputs
-    from jaxsoft.identify.selection import label, parse_candidates
-    from jaxsoft.io import write_json
-    from jaxsoft.io import load_logs
+    from jaxsoft.identify.selection import fit_or_select
+    from jaxsoft.io import load_logs, write_json
     from jaxsoft.models import PCC, Paper2007
     from jaxsoft.plausibility import check_log
 
@@ -285,28 +284,16 @@ def run(args) -> int:
         progress(f"iteration {iteration:3d}  loss {cost:14.6g}{steps}")
 
     options = dict(job["fit"])
-    candidates = options.pop("damping", None)
-    settings = dict(
-        model=model,
-        free=job["free"],
-        fixed=job["fixed"] or None,
-        init=job["init"] or None,
-        bounds=job["bounds"] or None,
-        priors=job["priors"] or None,
-        validate=validate or None,
-        callback=report,
-        progress=progress,
-    )
-    selection, candidates = None, None if candidates is None else parse_candidates(candidates)
-    if candidates is not None and len(candidates) > 1:
-        selection = select_damping(logs, candidates, **settings, **options)
-        result = selection.result
+    settings = {
+        "model": model, "free": job["free"], "fixed": job["fixed"] or None, "init": job["init"] or None,
+        "bounds": job["bounds"] or None, "priors": job["priors"] or None, "validate": validate or None,
+        "callback": report, "progress": progress,
+    }  # fmt: skip
+    result, selection = fit_or_select(logs, options.pop("damping", None), **settings, **options)
+    if selection is not None:
         print("dissipation models (* chosen):")
         print(selection.table())
         print(f"chosen: damping {selection.chosen}: {selection.reason}")
-    else:
-        damping = None if candidates is None else label(candidates[0])
-        result = fit(logs, damping=damping, **settings, **options)
     print(result.summary())
     for entry in result.metrics["predictions"]:
         values = (

@@ -186,3 +186,15 @@ def select_damping(
         results[chosen] = fit(logs, damping=chosen, holdout=holdout, **common)
         reason += f"; then refitted on the whole logs (the scores held out the last {scoring:.0%})"
     return Selection(results, rows, chosen, reason, scoring)
+
+
+def fit_or_select(logs, damping=None, **settings):
+    """`(FitResult, Selection or None)`: one `fit` for None or a single candidate, else
+    `select_damping` over the candidates (`damping` as for `parse_candidates`)."""
+    from jaxsoft.identify.fit import fit
+
+    candidates = None if damping is None else parse_candidates(damping)
+    if candidates is None or len(candidates) == 1:
+        return fit(logs, damping=None if candidates is None else label(candidates[0]), **settings), None
+    chosen = select_damping(logs, candidates, **settings)
+    return chosen.result, chosen
