@@ -1,11 +1,12 @@
 """Mutation testing with cosmic-ray: the kill rate per module (issue 15), outside CI.
 
-    nice -n 15 python benchmarks/mutation.py [--sample F] [--work DIR] [module ...]
+    nice -n 19 python benchmarks/mutation.py [--sample F] [--work DIR] [module ...]
 
 For each module of `benchmarks/mutation.toml` (default: all, in its order), a scratch copy
 of the work tree is mutated one change at a time and the module's tests run on each mutant
 (in a fresh process, so no compiled function survives from one mutant to the next).
-`--sample F` runs a random fraction F of the mutants (fixed seed), for a quick estimate.
+`--sample F` runs a random fraction F of the mutants, `--sample-size N` a random N of them
+(both drawn with `--seed`, default 0), for an estimate with its 95 % (Wilson) interval.
 An interrupted run resumes from the session in `--work`; `--rerun-survivors` runs that
 session's survivors again (after new tests), keeping the other results.
 
@@ -71,18 +72,31 @@ def run(args, cwd, env):
     subprocess.run(args, cwd=cwd, env=env, check=True, stdout=subprocess.DEVNULL)
 
 
-def sample_out(session, fraction, seed=0):
-    """Mark all but a random `fraction` of the pending mutants as skipped."""
+def sample_out(session, fraction=1.0, seed=0, size=None):
+    """Mark all but a random `fraction` (or a random `size`) of the pending mutants as skipped."""
     from cosmic_ray.work_db import WorkDB, use_db
     from cosmic_ray.work_item import WorkerOutcome, WorkResult
 
     rng = random.Random(seed)
     with use_db(session, WorkDB.Mode.open) as db:
-        for item in sorted(db.pending_work_items, key=lambda item: item.job_id):
-            if rng.random() >= fraction:
-                db.set_result(
-                    item.job_id, WorkResult(output="sampled out", worker_outcome=WorkerOutcome.SKIPPED)
-                )
+        pending = sorted(db.pending_work_items, key=lambda item: item.job_id)
+        if size is None:
+            out = [item for item in pending if rng.random() >= fraction]
+        else:
+            kept = {item.job_id for item in rng.sample(pending, min(size, len(pending)))}
+            out = [item for item in pending if item.job_id not in kept]
+        for item in out:
+            db.set_result(item.job_id, WorkResult(output="sampled out", worker_outcome=WorkerOutcome.SKIPPED))
+
+
+def wilson_interval(killed, scored, z=1.96):
+    """95 % Wilson score interval `[low, high]` of a kill rate `killed / scored` (a sample's
+    estimate of the whole module's rate); None when nothing was scored."""
+    if not scored:
+        return None
+    p, n = killed / scored, scored
+    centre, half = p + z * z / (2 * n), z * (p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5
+    return [round((centre - half) / (1 + z * z / n), 4), round((centre + half) / (1 + z * z / n), 4)]
 
 
 def mutated_line(diff):
@@ -132,6 +146,7 @@ def summarize(dump_lines, equivalent, module):
             )
     scored = counts["killed"] + counts["survived"]
     counts["kill_rate"] = round(counts["killed"] / scored, 4) if scored else None
+    counts["kill_rate_ci95"] = wilson_interval(counts["killed"], scored)
     return counts, sorted(survivors, key=lambda s: (s["line"], s["column"], s["operator"]))
 
 
@@ -150,8 +165,8 @@ def run_module(module, tests, config, args, env):
     if not session.exists():
         run(["cosmic-ray", "init", str(cfg), str(session)], tree, env)
         run(["cr-filter-operators", str(session), str(cfg)], tree, env)
-        if args.sample < 1.0:
-            sample_out(session, args.sample)
+        if args.sample < 1.0 or args.sample_size is not None:
+            sample_out(session, args.sample, args.seed, args.sample_size)
     elif args.rerun_survivors:
         with sqlite3.connect(session) as db:
             db.execute("DELETE FROM work_results WHERE test_outcome = 'SURVIVED'")
@@ -164,6 +179,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("modules", nargs="*", help="module paths (default: all in mutation.toml)")
     parser.add_argument("--sample", type=float, default=1.0, help="fraction of the mutants to run")
+    parser.add_argument("--sample-size", type=int, help="number of mutants to run (instead of --sample)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random sample")
     parser.add_argument("--work", type=Path, default=Path("/tmp/jaxsoft-mutation"), help="scratch folder")
     parser.add_argument("--fresh", action="store_true", help="start over instead of resuming")
     parser.add_argument("--rerun-survivors", action="store_true", help="run the session's survivors again")
@@ -196,7 +213,9 @@ def main():
         if not args.report:
             entry |= {
                 "sample": args.sample,
-                "command": "nice -n 15 python benchmarks/mutation.py " + " ".join(sys.argv[1:]),
+                "sample_size": args.sample_size,
+                "seed": args.seed,
+                "command": "nice -n 19 python benchmarks/mutation.py " + " ".join(sys.argv[1:]),
                 "wall_s": round(time.perf_counter() - start, 1),
                 "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
             }
