@@ -192,9 +192,7 @@ def test_estimate_noise_caps_the_order_below_the_window():
 
 def test_equation_error_without_any_excitation_of_the_free_field():
     """A log that never bends, kb alone free: its column is zero, nothing is determined."""
-    params, info = initialized(
-        MODEL, [exact_log(straight=True)], free_set(("kb",)), TRUE.replace(kb=0.5)
-    )
+    params, info = initialized(MODEL, [exact_log(straight=True)], free_set(("kb",)), TRUE.replace(kb=0.5))
     assert info_field(info, "rank") == 0 and info_field(info, "condition") == float("inf")
     np.testing.assert_array_equal(params.kb, [0.5])
 
@@ -217,9 +215,7 @@ def test_equation_error_uses_at_most_max_rows_per_log(exact):
 def test_a_negative_estimate_falls_back_to_the_start(exact):
     """Curvature torques of the wrong sign make kb come out negative: warned, start kept."""
     flipped = Log(t=exact.t, q=exact.q, tau=exact.tau * [1.0, -1.0], qd=None, meta={}, source="flipped")
-    params, info = initialized(
-        MODEL, [flipped], free_set(("kb",)), TRUE.replace(kb=0.5, ke=100.0)
-    )
+    params, info = initialized(MODEL, [flipped], free_set(("kb",)), TRUE.replace(kb=0.5, ke=100.0))
     warnings = info_warnings(info)
     assert any(
         w.startswith("equation error: kb[1] estimated <= 0 or undetermined: starting from") for w in warnings
@@ -234,4 +230,13 @@ def test_estimate_noise_default_window_is_50_ms():
     )
     assert not np.array_equal(
         smoothing.estimate_noise(q, 0.002), smoothing.estimate_noise(q, 0.002, window_s=0.02)
+    )
+
+
+def test_savgol_derivative_without_a_step_is_per_sample():
+    """`dt` defaults to one sample: the derivative of a ramp rising 3 per sample is 3."""
+    x = np.stack([3.0 * np.arange(20.0), -0.5 * np.arange(20.0)], axis=1)
+    np.testing.assert_allclose(smoothing.savgol(x, 7, 2, deriv=1), np.broadcast_to([3.0, -0.5], x.shape))
+    np.testing.assert_allclose(
+        smoothing.savgol(x, 7, 2, deriv=1, dt=0.5), np.broadcast_to([6.0, -1.0], x.shape)
     )
