@@ -5,14 +5,19 @@ Written for the mutation run (issue 15, `benchmarks/mutation.py`): fast, no roll
 test names the behaviour a user relies on.
 """
 
+import dataclasses
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jaxsoft import PCC, Params
-from jaxsoft.identify import gauss_newton, metrics, problem, solvers
+from jaxsoft.identify import gauss_newton, metrics, problem, report, solvers
+from jaxsoft.identify.fit import FitResult
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params
+from jaxsoft.identify.predict import Prediction
 from jaxsoft.identify.problem import make_problem
 from jaxsoft.identify.segments import make_segments, spread_over_devices
 from jaxsoft.identify.smoothing import estimate_noise, smoothed_states
@@ -471,3 +476,86 @@ def test_optimizers_by_name():
     assert solvers.make_optimizer("lbfgs") is not None and solvers.make_optimizer("adam", 0.1) is not None
     with pytest.raises(ValueError, match=r"optimizer must be one of \('lbfgs', 'adam'\), got 'sgd'"):
         solvers.make_optimizer("sgd")
+
+
+# -- the fit's files: params.json read back, refusals before writing --
+
+ONE = Params(mass=[0.4], kb=2.0, ke=600.0, rest_length=0.35, damping=[1.0, 0.05])
+
+
+def fit_result(traces=()):
+    """A `FitResult` written out by hand (no fit): one place to adapt if its fields change."""
+    free = FreeSet(("kb", "damping"), 1)
+    per = {"kb": np.array([0.1]), "damping": np.array([0.01, 0.002])}
+    return FitResult(
+        model=PCC(1), params=ONE, init=ONE.replace(kb=1.0), free=free, labels=free.labels(), std_error=per,
+        ci95_low={k: v * 0 + 1 for k, v in per.items()}, ci95_high={k: v * 0 + 2 for k, v in per.items()},
+        covariance_log=np.eye(3) * 1e-4, correlation=np.eye(3), history=[3.0, 2.0, 1.5], converged=True,
+        message="converged", iterations=2, metrics={"chi2_dof": 1.01}, warnings=["w"], timings={"total": 1.0},
+        n_sub=1, segment_length=51, traces=list(traces),
+    )  # fmt: skip
+
+
+def test_fit_outputs_round_trip_through_params_json(tmp_path):
+    result = fit_result()
+    written = report.write_outputs(result, tmp_path / "out", plot=False)
+    assert [p.name for p in written] == ["params.json", "metrics.json"]
+    model, params = report.load_params(tmp_path / "out" / "params.json")
+    assert model == PCC(1)
+    for name in ("mass", "kb", "ke", "rest_length", "damping", "gravity"):
+        np.testing.assert_array_equal(getattr(params, name), getattr(ONE, name))
+    saved = json.loads((tmp_path / "out" / "params.json").read_text())
+    assert saved["free"] == ["kb[1]", "damping[1]", "damping[2]"]
+    np.testing.assert_allclose(saved["estimate_log"], np.log([2.0, 1.0, 0.05]))
+    assert saved["uncertainty"]["damping"]["std_error"] == [0.01, 0.002]
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["history"] == [3.0, 2.0, 1.5] and m["iterations"] == 2 and m["chi2_dof"] == 1.01
+    assert m["initial_estimate"] == {"kb": [1.0], "damping": [1.0, 0.05]} and m["warnings"] == ["w"]
+    with pytest.raises(FileExistsError, match="already holds params.json, metrics.json"):
+        report.write_outputs(result, tmp_path / "out", plot=False)
+    assert len(report.write_outputs(result, tmp_path / "out", plot=False, force=True)) == 2
+
+
+def test_output_names_follow_the_traces():
+    t = np.arange(3.0)
+    trace = metrics.Trace("fit", "a.csv", t, np.zeros((3, 2)), np.zeros((3, 2)), np.ones(2))
+    holdout = dataclasses.replace(trace, kind="holdout")
+    assert report.output_names(fit_result([trace, holdout])) == [
+        "params.json", "metrics.json", "loss.png", "fit_0.png", "residuals_0.png", "holdout_1.png",
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("{", "not valid JSON"),
+        ('{"mass": [1], "kb": [1], "ke": [1]}', r"missing Params fields \['rest_length'\]"),
+        (
+            '{"mass": [1], "kb": [1], "ke": [1], "rest_length": [0.3], "model": "Cosserat"}',
+            "unknown model 'Cosserat'",
+        ),
+        ('{"mass": [1], "kb": [-1], "ke": [1], "rest_length": [0.3]}', "p.json: "),
+    ],
+)
+def test_parameter_files_are_refused_by_name(tmp_path, content, message):
+    (tmp_path / "p.json").write_text(content)
+    with pytest.raises(ValueError, match=message):
+        report.load_params(tmp_path / "p.json")
+
+
+def test_missing_parameter_file_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.json: no such parameter file"):
+        report.load_params(tmp_path / "nope.json")
+
+
+def test_predictions_file_holds_each_entry_and_its_initial_state(tmp_path):
+    t = np.arange(3.0)
+    trace = metrics.Trace("prediction", "a.csv", t, np.zeros((3, 2)), np.zeros((3, 2)), np.ones(2))
+    predictions = [Prediction({"log": "a.csv", "ok": True}, trace, np.array([0.3, 0.1, 0.0, 0.0]))]
+    assert [p.name for p in report.write_predictions(predictions, tmp_path, plot=False)] == [
+        "predictions.json"
+    ]
+    saved = json.loads((tmp_path / "predictions.json").read_text())
+    assert saved == {"predictions": [{"log": "a.csv", "ok": True, "initial_state": [0.3, 0.1, 0.0, 0.0]}]}
+    with pytest.raises(FileExistsError, match="already holds predictions.json"):
+        report.write_predictions(predictions, tmp_path, plot=False)
