@@ -13,11 +13,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsoft import PCC, Params
+from jaxsoft import PCC, InputTable, Params, simulate
 from jaxsoft.identify import gauss_newton, metrics, problem, report, solvers
 from jaxsoft.identify.fit import FitResult
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params
-from jaxsoft.identify.predict import Prediction
+from jaxsoft.identify.predict import Prediction, predict
 from jaxsoft.identify.problem import make_problem
 from jaxsoft.identify.segments import make_segments, spread_over_devices
 from jaxsoft.identify.smoothing import estimate_noise, smoothed_states
@@ -559,3 +559,58 @@ def test_predictions_file_holds_each_entry_and_its_initial_state(tmp_path):
     assert saved == {"predictions": [{"log": "a.csv", "ok": True, "initial_state": [0.3, 0.1, 0.0, 0.0]}]}
     with pytest.raises(FileExistsError, match="already holds predictions.json"):
         report.write_predictions(predictions, tmp_path, plot=False)
+
+
+def test_fit_and_prediction_plots_are_written_under_their_names(tmp_path):
+    t = np.arange(5.0)
+    fit_trace = metrics.Trace("fit", "logs/a.csv", t, np.zeros((5, 2)), np.full((5, 2), 0.1), np.ones(2))
+    traces = [fit_trace, dataclasses.replace(fit_trace, kind="validation")]
+    written = report.write_outputs(fit_result(traces), tmp_path)
+    assert [p.name for p in written] == report.output_names(fit_result(traces))
+    assert all(p.read_bytes().startswith(b"\x89PNG") for p in written if p.suffix == ".png")
+    predictions = [Prediction({"log": "a"}, dataclasses.replace(fit_trace, kind="prediction"), np.zeros(4))]
+    names = [p.name for p in report.write_predictions(predictions, tmp_path / "p")]
+    assert names == ["predictions.json", "prediction_0.png"]
+    assert (tmp_path / "p" / "prediction_0.png").read_bytes().startswith(b"\x89PNG")
+
+
+# -- open-loop predictions and their initial state (a 2 s log that starts moving) --
+
+MOVING_Y0 = np.array([0.36, 0.5, 0.05, -1.0])  # [d, kappa, d rate, kappa rate]
+
+
+@pytest.fixture(scope="module")
+def moving():
+    """Exact samples at 50 Hz of an arm started at MOVING_Y0, inputs linear between samples."""
+    t = np.arange(101) * 0.02
+    tau = np.stack([8 + 1.5 * np.sin(2 * np.pi * 0.7 * t), 2 + 0.25 * np.sin(2 * np.pi * 1.3 * t)], axis=1)
+    q0, qd0 = jnp.asarray(MOVING_Y0[:2]), jnp.asarray(MOVING_Y0[2:])
+    traj = simulate(PCC(1), ONE, q0, qd0, InputTable(jnp.asarray(t), jnp.asarray(tau)), dt=1e-3, t1=2.0,
+                    save_every=20)  # fmt: skip
+    return Log(t, np.asarray(traj.q), tau, None, {"section_mass_kg": [0.4]}, "moving")
+
+
+def test_prediction_initial_states_rest_log_and_fit(moving):
+    noise = np.array([1e-4, 1e-3])
+    rest, smoothed, fitted = (
+        predict(ONE, moving, initial=initial, noise_std=noise)[0] for initial in ("rest", "log", "fit")
+    )
+    np.testing.assert_array_equal(rest.initial_state, [0.36, 0.5, 0.0, 0.0])
+    q_s, qd_s, _ = smoothed_states(moving.q, moving.dt)
+    np.testing.assert_array_equal(smoothed.initial_state, np.concatenate([q_s[0], qd_s[0]]))
+    assert np.all(np.abs(fitted.initial_state - MOVING_Y0) < [1e-4, 1e-3, 0.01, 0.1]), fitted.initial_state
+    assert [p.entry["initial"] for p in (rest, smoothed, fitted)] == ["rest", "log", "fit"]
+    assert fitted.entry["kind"] == "prediction" and fitted.trace.kind == "prediction" and fitted.entry["ok"]
+    # Exact data: the fitted start predicts the log far below the noise; the others do not.
+    assert max(fitted.entry["rmse_over_noise"]) < 0.1 < min(rest.entry["rmse_over_noise"])
+    assert min(smoothed.entry["rmse_over_noise"]) > 1.0
+    np.testing.assert_allclose(fitted.entry["rmse_over_noise"], np.divide(fitted.entry["rmse"], noise))
+    np.testing.assert_array_equal(fitted.trace.measured, moving.q)
+    assert fitted.trace.simulated.shape == moving.q.shape
+
+
+def test_prediction_refuses_an_unknown_start_and_params_of_another_arm(moving):
+    with pytest.raises(ValueError, match=r"initial must be one of \('log', 'rest', 'fit'\), got 'zero'"):
+        predict(ONE, moving, initial="zero")
+    with pytest.raises(ValueError, match="got Params for 2 sections"):
+        predict(TWO, moving, model=PCC(1))
