@@ -1,0 +1,157 @@
+"""A fit's and a prediction's outputs: `params.json` read back, `metrics.json`, plots,
+refusals before writing (`identify/report.py`), and open-loop predictions from each kind of
+initial state (`identify/predict.py`). Fast, for the mutation run (issue 15).
+"""
+
+import dataclasses
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_identify_parts import TWO
+
+from jaxsoft import PCC, InputTable, Params, simulate
+from jaxsoft.identify import metrics, report
+from jaxsoft.identify.fit import FitResult
+from jaxsoft.identify.parameterization import FreeSet
+from jaxsoft.identify.predict import Prediction, predict
+from jaxsoft.identify.smoothing import smoothed_states
+from jaxsoft.io import Log
+
+# -- the fit's files: params.json read back, refusals before writing --
+
+ONE = Params(mass=[0.4], kb=2.0, ke=600.0, rest_length=0.35, damping=[1.0, 0.05])
+
+
+def fit_result(traces=()):
+    """A `FitResult` written out by hand (no fit): one place to adapt if its fields change."""
+    free = FreeSet(("kb", "damping"), 1)
+    per = {"kb": np.array([0.1]), "damping": np.array([0.01, 0.002])}
+    return FitResult(
+        model=PCC(1), params=ONE, init=ONE.replace(kb=1.0), free=free, labels=free.labels(), std_error=per,
+        ci95_low={k: v * 0 + 1 for k, v in per.items()}, ci95_high={k: v * 0 + 2 for k, v in per.items()},
+        covariance_log=np.eye(3) * 1e-4, correlation=np.eye(3), history=[3.0, 2.0, 1.5], converged=True,
+        message="converged", iterations=2, metrics={"chi2_dof": 1.01}, warnings=["w"], timings={"total": 1.0},
+        n_sub=1, segment_length=51, traces=list(traces),
+    )  # fmt: skip
+
+
+def test_fit_outputs_round_trip_through_params_json(tmp_path):
+    result = fit_result()
+    written = report.write_outputs(result, tmp_path / "out", plot=False)
+    assert [p.name for p in written] == ["params.json", "metrics.json"]
+    model, params = report.load_params(tmp_path / "out" / "params.json")
+    assert model == PCC(1)
+    for name in ("mass", "kb", "ke", "rest_length", "damping", "gravity"):
+        np.testing.assert_array_equal(getattr(params, name), getattr(ONE, name))
+    saved = json.loads((tmp_path / "out" / "params.json").read_text())
+    assert saved["free"] == ["kb[1]", "damping[1]", "damping[2]"]
+    np.testing.assert_allclose(saved["estimate_log"], np.log([2.0, 1.0, 0.05]))
+    assert saved["uncertainty"]["damping"]["std_error"] == [0.01, 0.002]
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["history"] == [3.0, 2.0, 1.5] and m["iterations"] == 2 and m["chi2_dof"] == 1.01
+    assert m["initial_estimate"] == {"kb": [1.0], "damping": [1.0, 0.05]} and m["warnings"] == ["w"]
+    with pytest.raises(FileExistsError, match="already holds params.json, metrics.json"):
+        report.write_outputs(result, tmp_path / "out", plot=False)
+    assert len(report.write_outputs(result, tmp_path / "out", plot=False, force=True)) == 2
+
+
+def test_output_names_follow_the_traces():
+    t = np.arange(3.0)
+    trace = metrics.Trace("fit", "a.csv", t, np.zeros((3, 2)), np.zeros((3, 2)), np.ones(2))
+    holdout = dataclasses.replace(trace, kind="holdout")
+    assert report.output_names(fit_result([trace, holdout])) == [
+        "params.json", "metrics.json", "loss.png", "fit_0.png", "residuals_0.png", "holdout_1.png",
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "content, message",
+    [
+        ("{", "not valid JSON"),
+        ('{"mass": [1], "kb": [1], "ke": [1]}', r"missing Params fields \['rest_length'\]"),
+        (
+            '{"mass": [1], "kb": [1], "ke": [1], "rest_length": [0.3], "model": "Cosserat"}',
+            "unknown model 'Cosserat'",
+        ),
+        ('{"mass": [1], "kb": [-1], "ke": [1], "rest_length": [0.3]}', "p.json: "),
+    ],
+)
+def test_parameter_files_are_refused_by_name(tmp_path, content, message):
+    (tmp_path / "p.json").write_text(content)
+    with pytest.raises(ValueError, match=message):
+        report.load_params(tmp_path / "p.json")
+
+
+def test_missing_parameter_file_is_named(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope.json: no such parameter file"):
+        report.load_params(tmp_path / "nope.json")
+
+
+def test_predictions_file_holds_each_entry_and_its_initial_state(tmp_path):
+    t = np.arange(3.0)
+    trace = metrics.Trace("prediction", "a.csv", t, np.zeros((3, 2)), np.zeros((3, 2)), np.ones(2))
+    predictions = [Prediction({"log": "a.csv", "ok": True}, trace, np.array([0.3, 0.1, 0.0, 0.0]))]
+    assert [p.name for p in report.write_predictions(predictions, tmp_path, plot=False)] == [
+        "predictions.json"
+    ]
+    saved = json.loads((tmp_path / "predictions.json").read_text())
+    assert saved == {"predictions": [{"log": "a.csv", "ok": True, "initial_state": [0.3, 0.1, 0.0, 0.0]}]}
+    with pytest.raises(FileExistsError, match="already holds predictions.json"):
+        report.write_predictions(predictions, tmp_path, plot=False)
+
+
+def test_fit_and_prediction_plots_are_written_under_their_names(tmp_path):
+    t = np.arange(5.0)
+    fit_trace = metrics.Trace("fit", "logs/a.csv", t, np.zeros((5, 2)), np.full((5, 2), 0.1), np.ones(2))
+    traces = [fit_trace, dataclasses.replace(fit_trace, kind="validation")]
+    written = report.write_outputs(fit_result(traces), tmp_path)
+    assert [p.name for p in written] == report.output_names(fit_result(traces))
+    assert all(p.read_bytes().startswith(b"\x89PNG") for p in written if p.suffix == ".png")
+    predictions = [Prediction({"log": "a"}, dataclasses.replace(fit_trace, kind="prediction"), np.zeros(4))]
+    names = [p.name for p in report.write_predictions(predictions, tmp_path / "p")]
+    assert names == ["predictions.json", "prediction_0.png"]
+    assert (tmp_path / "p" / "prediction_0.png").read_bytes().startswith(b"\x89PNG")
+
+
+# -- open-loop predictions and their initial state (a 2 s log that starts moving) --
+
+MOVING_Y0 = np.array([0.36, 0.5, 0.05, -1.0])  # [d, kappa, d rate, kappa rate]
+
+
+@pytest.fixture(scope="module")
+def moving():
+    """Exact samples at 50 Hz of an arm started at MOVING_Y0, inputs linear between samples."""
+    t = np.arange(101) * 0.02
+    tau = np.stack([8 + 1.5 * np.sin(2 * np.pi * 0.7 * t), 2 + 0.25 * np.sin(2 * np.pi * 1.3 * t)], axis=1)
+    q0, qd0 = jnp.asarray(MOVING_Y0[:2]), jnp.asarray(MOVING_Y0[2:])
+    traj = simulate(PCC(1), ONE, q0, qd0, InputTable(jnp.asarray(t), jnp.asarray(tau)), dt=1e-3, t1=2.0,
+                    save_every=20)  # fmt: skip
+    return Log(t, np.asarray(traj.q), tau, None, {"section_mass_kg": [0.4]}, "moving")
+
+
+def test_prediction_initial_states_rest_log_and_fit(moving):
+    noise = np.array([1e-4, 1e-3])
+    rest, smoothed, fitted = (
+        predict(ONE, moving, initial=initial, noise_std=noise)[0] for initial in ("rest", "log", "fit")
+    )
+    np.testing.assert_array_equal(rest.initial_state, [0.36, 0.5, 0.0, 0.0])
+    q_s, qd_s, _ = smoothed_states(moving.q, moving.dt)
+    np.testing.assert_array_equal(smoothed.initial_state, np.concatenate([q_s[0], qd_s[0]]))
+    assert np.all(np.abs(fitted.initial_state - MOVING_Y0) < [1e-4, 1e-3, 0.01, 0.1]), fitted.initial_state
+    assert [p.entry["initial"] for p in (rest, smoothed, fitted)] == ["rest", "log", "fit"]
+    assert fitted.entry["kind"] == "prediction" and fitted.trace.kind == "prediction" and fitted.entry["ok"]
+    # Exact data: the fitted start predicts the log far below the noise; the others do not.
+    assert max(fitted.entry["rmse_over_noise"]) < 0.1 < min(rest.entry["rmse_over_noise"])
+    assert min(smoothed.entry["rmse_over_noise"]) > 1.0
+    np.testing.assert_allclose(fitted.entry["rmse_over_noise"], np.divide(fitted.entry["rmse"], noise))
+    np.testing.assert_array_equal(fitted.trace.measured, moving.q)
+    assert fitted.trace.simulated.shape == moving.q.shape
+
+
+def test_prediction_refuses_an_unknown_start_and_params_of_another_arm(moving):
+    with pytest.raises(ValueError, match=r"initial must be one of \('log', 'rest', 'fit'\), got 'zero'"):
+        predict(ONE, moving, initial="zero")
+    with pytest.raises(ValueError, match="got Params for 2 sections"):
+        predict(TWO, moving, model=PCC(1))

@@ -1,0 +1,165 @@
+"""The identification's solvers on residuals written out in the test (no rollout): the damped
+Gauss-Newton of a segment's initial state, Levenberg-Marquardt and its dense system, optax
+optimizer names. Fast, for the mutation run (issue 15, `benchmarks/mutation.py`).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_identify_parts import sidecar_log
+
+from jaxsoft.identify import gauss_newton, problem, solvers
+from jaxsoft.identify.problem import make_problem
+
+# -- Gauss-Newton on a segment's initial state (predictions fit it this way) --
+
+
+def test_damped_gauss_newton_solves_a_linear_least_squares_problem():
+    A = jnp.asarray([[1.0, 2.0], [3.0, -1.0], [0.5, 0.5]])
+    b = jnp.asarray([1.0, 2.0, -1.0])
+    y = gauss_newton.damped_gauss_newton(lambda y: A @ y - b, jnp.zeros(2), 2)
+    np.testing.assert_allclose(y, np.linalg.lstsq(A, b, rcond=None)[0], rtol=1e-6)
+
+
+def test_damped_gauss_newton_converges_on_a_nonlinear_residual():
+    def residual(y):
+        return jnp.stack([y[0] ** 2 - 4.0, 3.0 * (y[1] - 1.0), y[0] * y[1] - 2.0])
+
+    y = gauss_newton.damped_gauss_newton(residual, jnp.asarray([1.0, 0.0]), 10)
+    np.testing.assert_allclose(y, [2.0, 1.0], rtol=1e-8)
+    few = gauss_newton.damped_gauss_newton(residual, jnp.asarray([1.0, 0.0]), 1)
+    assert 0.0 < float(jnp.sum(residual(few) ** 2)) < float(jnp.sum(residual(jnp.asarray([1.0, 0.0])) ** 2))
+
+
+def test_damped_gauss_newton_keeps_the_best_point_when_steps_fail():
+    """A residual that is NaN away from the start (a diverged rollout): the start comes back."""
+    y0 = jnp.asarray([0.5, -0.25])
+
+    def residual(y):
+        return jnp.where(jnp.all(y == y0), y - 1.0, jnp.nan)
+
+    np.testing.assert_array_equal(gauss_newton.damped_gauss_newton(residual, y0, 5), y0)
+
+
+def test_gauss_newton_blocks_refuse_an_unknown_jacobian_method():
+    with pytest.raises(ValueError, match="jacobian must be 'fd' or 'jvp', got 'bfgs'"):
+        gauss_newton.evaluator(None, None, None, "bfgs")
+
+
+# -- Levenberg-Marquardt and its dense system, on residuals written out here (no rollout) --
+
+
+def synthetic_blocks(residual, n_params):
+    """`blocks(theta, states)` of `residual(theta, states) -> (S, R)`, as `gauss_newton.evaluator`'s."""
+
+    def blocks(theta, states):
+        theta, states = jnp.asarray(theta), jnp.asarray(states)
+        r = residual(theta, states)
+        Jt = jax.jacfwd(residual, 0)(theta, states)  # (S, R, P)
+        Jy = jnp.einsum("srtx->srx", jax.jacfwd(residual, 1)(theta, states))  # each segment's own state
+        return gauss_newton.NormalEquations(
+            cost=jnp.sum(r**2), r=r, Htt=jnp.einsum("srp,srk->pk", Jt, Jt), gt=jnp.einsum("srp,sr->p", Jt, r),
+            Hty=jnp.einsum("srp,sry->spy", Jt, Jy), Hyy=jnp.einsum("srx,sry->sxy", Jy, Jy),
+            gy=jnp.einsum("sry,sr->sy", Jy, r),
+        )  # fmt: skip
+
+    return blocks
+
+
+def rosenbrock(theta, states):
+    """Rosenbrock's residuals in the parameters, one row per segment; minimum at theta = (1, 1)."""
+    r = jnp.stack([10.0 * (theta[1] - theta[0] ** 2), 1.0 - theta[0]])
+    return jnp.broadcast_to(r, (states.shape[0], 2))
+
+
+def lm_problem(free_states=False, **kw):
+    return make_problem(
+        [sidecar_log()], free=("kb", "ke"), free_states=free_states, noise_std=1e-3, n_sub=1,
+        segment_s=0.5, **kw,
+    )  # fmt: skip
+
+
+def test_levenberg_marquardt_finds_the_rosenbrock_minimum():
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
+    calls = []
+    solution, at = solvers.levenberg_marquardt(
+        prob, synthetic_blocks(rosenbrock, 2), start, max_iter=100, callback=lambda *a: calls.append(a)
+    )
+    np.testing.assert_allclose(solution.variables.log_params, [1.0, 1.0], atol=1e-6)
+    assert solution.converged and solution.cost < 1e-12 and solution.history[0] == pytest.approx(24.2)
+    assert all(b < a for a, b in zip(solution.history, solution.history[1:]))  # accepted steps only
+    assert [c[0] for c in calls] == list(range(1, solution.iterations + 1)) and len(calls) == len(
+        solution.history
+    ) - 1
+    assert calls[-1][1] == solution.cost
+    np.testing.assert_array_equal(solution.variables.states, prob.segments.y0)  # states fixed
+    np.testing.assert_allclose(float(at.cost), solution.cost)
+
+
+def test_levenberg_marquardt_stops_at_max_iter_and_keeps_to_the_bounds():
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
+    short, _ = solvers.levenberg_marquardt(prob, synthetic_blocks(rosenbrock, 2), start, max_iter=2)
+    assert short.iterations == 2 and not short.converged and short.message == "reached max_iter"
+    bounded = lm_problem(bounds={"kb": (np.exp(-2.0), np.exp(0.5))})  # theta[0] <= 0.5
+    solution, _ = solvers.levenberg_marquardt(bounded, synthetic_blocks(rosenbrock, 2), start, max_iter=100)
+    assert solution.variables.log_params[0] == pytest.approx(0.5, abs=1e-6)
+    assert solution.variables.log_params[1] == pytest.approx(0.25, abs=1e-3)
+    assert solution.cost == pytest.approx(0.25, rel=1e-5)  # (1 - 0.5)^2 at the bound
+
+
+def test_levenberg_marquardt_refuses_a_start_whose_rollout_fails():
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([1.0, 1.0]), prob.segments.y0)
+    with pytest.raises(ValueError, match="the simulation from the initial estimate fails"):
+        solvers.levenberg_marquardt(prob, synthetic_blocks(lambda t, y: rosenbrock(t, y) * jnp.inf, 2), start)
+
+
+def test_levenberg_marquardt_moves_each_segment_state_with_the_parameters():
+    """Free states: each segment's residual wants its own state at a target that depends on theta."""
+    prob = lm_problem(free_states=True)
+    S = prob.segments.count
+    target = jnp.arange(S * 4.0).reshape(S, 4) / 10.0
+
+    def residual(theta, states):
+        return jnp.concatenate([rosenbrock(theta, states), states - target * theta[0]], axis=1)
+
+    start = problem.Variables(jnp.asarray([-1.2, 1.0]), jnp.zeros((S, 4)))
+    solution, _ = solvers.levenberg_marquardt(prob, synthetic_blocks(residual, 2), start, max_iter=100)
+    np.testing.assert_allclose(solution.variables.log_params, [1.0, 1.0], atol=1e-6)
+    np.testing.assert_allclose(solution.variables.states, target, atol=1e-6)
+
+
+def test_assembled_system_is_the_dense_normal_equations_with_the_priors():
+    prob = lm_problem(free_states=True, priors={"ke": (2.0, 0.5)})
+    S = prob.segments.count
+    rng = np.random.default_rng(3)
+    A, B = jnp.asarray(rng.normal(size=(S, 5, 2))), jnp.asarray(rng.normal(size=(S, 5, 4)))
+
+    def residual(theta, states):  # linear in both
+        return jnp.einsum("srp,p->sr", A, theta) + jnp.einsum("sry,sy->sr", B, states) - 1.0
+
+    theta, states = jnp.asarray([0.3, -0.2]), jnp.asarray(rng.normal(size=(S, 4)))
+    H, g, cost = solvers.assemble(prob, synthetic_blocks(residual, 2)(theta, states), np.asarray(theta))
+
+    def full(x):  # every residual, the prior's last, over [theta, states_1, states_2, ...]
+        t, y = x[:2], x[2:].reshape(S, 4)
+        return jnp.concatenate([residual(t, y).reshape(-1), ((jnp.exp(t[1]) - 2.0) / 0.5)[None]])
+
+    x = jnp.concatenate([theta, states.reshape(-1)])
+    J, r = jax.jacfwd(full)(x), full(x)
+    np.testing.assert_allclose(H, J.T @ J, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(g, J.T @ r, rtol=1e-12, atol=1e-12)
+    assert cost == pytest.approx(float(r @ r), rel=1e-12)
+    fixed = lm_problem(priors={"ke": (2.0, 0.5)})
+    Ht, gt, _ = solvers.assemble(fixed, synthetic_blocks(residual, 2)(theta, states), np.asarray(theta))
+    np.testing.assert_allclose(Ht, (J.T @ J)[:2, :2], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(gt, (J.T @ r)[:2], rtol=1e-12, atol=1e-12)
+
+
+def test_optimizers_by_name():
+    assert solvers.make_optimizer("lbfgs") is not None and solvers.make_optimizer("adam", 0.1) is not None
+    with pytest.raises(ValueError, match=r"optimizer must be one of \('lbfgs', 'adam'\), got 'sgd'"):
+        solvers.make_optimizer("sgd")
