@@ -8,7 +8,8 @@ of the work tree is mutated one change at a time and the module's tests run on e
 `--sample F` runs a random fraction F of the mutants, `--sample-size N` a random N of them
 (both drawn with `--seed`, default 0), for an estimate with its 95 % (Wilson) interval.
 An interrupted run resumes from the session in `--work`; `--rerun-survivors` runs that
-session's survivors again (after new tests), keeping the other results.
+session's survivors again (after new tests), `--rerun-timeouts` its timed-out mutants (after
+raising the timeout: on a loaded machine a correct run can pass it), keeping the other results.
 
 Writes `benchmarks/results/mutation.json`: per module the counts (killed, survived, timed
 out, incompetent, judged equivalent), the kill rate `killed / (run - incompetent -
@@ -167,9 +168,12 @@ def run_module(module, tests, config, args, env):
         run(["cr-filter-operators", str(session), str(cfg)], tree, env)
         if args.sample < 1.0 or args.sample_size is not None:
             sample_out(session, args.sample, args.seed, args.sample_size)
-    elif args.rerun_survivors:
+    else:
         with sqlite3.connect(session) as db:
-            db.execute("DELETE FROM work_results WHERE test_outcome = 'SURVIVED'")
+            if args.rerun_survivors:
+                db.execute("DELETE FROM work_results WHERE test_outcome = 'SURVIVED'")
+            if args.rerun_timeouts:
+                db.execute("DELETE FROM work_results WHERE test_outcome = 'KILLED' AND output = 'timeout'")
     print(f"{module}: running mutants ({tests})", flush=True)
     run(["cosmic-ray", "exec", str(cfg), str(session)], tree, env)
     return session
@@ -184,6 +188,7 @@ def main():
     parser.add_argument("--work", type=Path, default=Path("/tmp/jaxsoft-mutation"), help="scratch folder")
     parser.add_argument("--fresh", action="store_true", help="start over instead of resuming")
     parser.add_argument("--rerun-survivors", action="store_true", help="run the session's survivors again")
+    parser.add_argument("--rerun-timeouts", action="store_true", help="run the timed-out mutants again")
     parser.add_argument("--report", action="store_true", help="only summarize the sessions in --work")
     args = parser.parse_args()
     config = tomllib.loads(CONFIG.read_text())
