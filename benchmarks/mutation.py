@@ -162,7 +162,8 @@ def run_module(module, tests, config, args, env):
         [*shlex.split(PYTEST), *shlex.split(tests)], check=False, cwd=tree, env=env, capture_output=True
     )
     if baseline.returncode != 0:
-        sys.exit(f"{module}: the tests fail on the unmutated code:\n{baseline.stdout.decode()[-3000:]}")
+        output = (baseline.stdout + baseline.stderr).decode()[-3000:]
+        sys.exit(f"{module}: the tests fail on the unmutated code (exit {baseline.returncode}):\n{output}")
     if not session.exists():
         run(["cosmic-ray", "init", str(cfg), str(session)], tree, env)
         run(["cr-filter-operators", str(session), str(cfg)], tree, env)
