@@ -296,6 +296,14 @@ def test_problem_maps_variables_to_params_and_back():
     assert prob.with_substeps(7).n_sub == 7 and prob.n_sub == 1
 
 
+def test_problem_built_by_hand_defaults_to_free_states_one_substep_and_least_squares():
+    made = make_problem([sidecar_log()], free=("kb",), noise_std=1e-3, n_sub=2)
+    by_hand = problem.Problem(made.segments, made.base, made.prior_mean, made.prior_std, made.lower,
+                              made.upper, made.model, made.free)  # fmt: skip
+    assert by_hand.free_states is True and by_hand.n_sub == 1
+    assert by_hand.robust is None and by_hand.robust_scale == 1.0
+
+
 def test_robust_costs_and_their_weights_at_known_points():
     s = jnp.asarray([0.25, 4.0, 16.0])  # squared residuals; scale 2: threshold s = 4
     np.testing.assert_allclose(problem.robust_cost(s, None, 2.0), s)
