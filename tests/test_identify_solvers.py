@@ -163,3 +163,15 @@ def test_optimizers_by_name():
     assert solvers.make_optimizer("lbfgs") is not None and solvers.make_optimizer("adam", 0.1) is not None
     with pytest.raises(ValueError, match=r"optimizer must be one of \('lbfgs', 'adam'\), got 'sgd'"):
         solvers.make_optimizer("sgd")
+
+
+def test_levenberg_marquardt_keeps_a_parameter_the_data_do_not_see():
+    """A parameter with no information (a zero column of J): the step still solves, and leaves it."""
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([-1.2, 0.7]), prob.segments.y0)
+
+    def residual(theta, states):
+        return jnp.broadcast_to(jnp.stack([theta[0] - 2.0, 3.0 * (theta[0] - 2.0)]), (states.shape[0], 2))
+
+    solution, _ = solvers.levenberg_marquardt(prob, synthetic_blocks(residual, 2), start, max_iter=20)
+    np.testing.assert_allclose(solution.variables.log_params, [2.0, 0.7], atol=1e-6)
