@@ -175,3 +175,14 @@ def test_levenberg_marquardt_keeps_a_parameter_the_data_do_not_see():
 
     solution, _ = solvers.levenberg_marquardt(prob, synthetic_blocks(residual, 2), start, max_iter=20)
     np.testing.assert_allclose(solution.variables.log_params, [2.0, 0.7], atol=1e-6)
+
+
+def test_forward_differences_keep_their_accuracy_in_float32():
+    """The step is not below sqrt(eps) of the dtype: in float32 a 1e-6 step is ~8 ulps."""
+    from jaxsoft.identify.gauss_newton import _value_and_jacobian
+
+    x = jnp.asarray([1.0, 2.0], jnp.float32)
+    value, jac = _value_and_jacobian(lambda v: jnp.sin(v) * v[::-1], x, "fd")
+    exact = jax.jacfwd(lambda v: jnp.sin(v) * v[::-1])(x)
+    assert value.dtype == jnp.float32
+    np.testing.assert_allclose(jac, exact, atol=2e-3)

@@ -14,6 +14,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxsoft.identify.problem import robust_cost, robust_weight, segment_residuals
 
@@ -56,7 +57,8 @@ def _value_and_jacobian(f, x, method):
     if method == "jvp":
         r, jac = jax.vmap(lambda v: jax.jvp(f, (x,), (v,)), out_axes=(None, 0))(basis)
         return r, jac.T
-    step = FD_STEP * jnp.maximum(1.0, jnp.abs(x))
+    # Not below sqrt(eps): in float32 a 1e-6 step is a few ulps and the difference is noise.
+    step = max(FD_STEP, float(np.sqrt(jnp.finfo(x.dtype).eps))) * jnp.maximum(1.0, jnp.abs(x))
     points = jnp.concatenate([x[None, :], x[None, :] + basis * step[:, None]])
     values = jax.vmap(f)(points)
     return values[0], ((values[1:] - values[0][None, :]) / step[:, None]).T
