@@ -26,7 +26,16 @@ TWO = Params(mass=[0.4, 0.3], kb=[2.0, 3.0], ke=[600.0, 500.0], rest_length=[0.3
 
 
 def test_fittable_fields_are_every_params_field_but_gravity():
-    assert FITTABLE == ("mass", "kb", "ke", "rest_length", "damping")
+    assert FITTABLE == ("mass", "kb", "ke", "rest_length", "damping", "rayleigh", "loss_time")
+
+
+def test_a_scalar_field_has_one_entry_and_keeps_its_shape():
+    free = FreeSet(("rayleigh", "kb"), 2)
+    assert free.size == 3 and free.labels() == ["rayleigh", "kb[1]", "kb[2]"]
+    base = Params(mass=[0.3, 0.2], kb=0.1, ke=10.0, rest_length=0.3)
+    theta = free.pack(base.replace(rayleigh=0.5))
+    np.testing.assert_allclose(theta, np.log([0.5, 0.1, 0.1]))
+    assert free.unpack(jnp.asarray(theta), base).rayleigh.shape == ()
 
 
 def test_free_vector_layout_follows_the_names_with_every_entry():
