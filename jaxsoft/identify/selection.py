@@ -108,17 +108,16 @@ class Selection:
 
 
 def holdout_score(result):
-    """Mean over the hold-out and validation predictions of the worst NRMSE among channels
-    that move above their noise; None if there is none, inf if one failed."""
+    """Mean over the hold-out and validation predictions, and over their channels that move
+    above the noise, of the noise-corrected NRMSE (`nrmse_signal`: plain NRMSE would rank
+    channels at their noise floor); None if there is none, inf if one failed."""
     scores = []
     for entry in result.metrics["predictions"]:
         if entry["kind"] not in ("holdout", "validation"):
             continue
-        if entry["nrmse"] is None:
+        if entry["nrmse_signal"] is None:
             return math.inf
-        moving = [v for v in entry["nrmse"] if v is not None]
-        if moving:
-            scores.append(max(moving))
+        scores += [v for v in entry["nrmse_signal"] if v is not None]
     return float(np.mean(scores)) if scores else None
 
 
