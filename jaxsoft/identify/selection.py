@@ -95,7 +95,7 @@ class Selection:
 
     def table(self):
         """The rows as aligned text, one line per candidate (the chosen one marked `*`)."""
-        head = f"  {'damping':<24}{'chi2/dof':>10}{'AIC':>14}{'BIC':>14}{'hold-out NRMSE':>16}{'fit s':>8}"
+        head = f"  {'damping':<24}{'chi2/dof':>10}{'AIC':>14}{'BIC':>14}{'hold-out NRMSE*':>16}{'fit s':>8}"
         lines = [head]
         for row in self.rows:
             mark = "*" if row["damping"] == self.chosen else " "
@@ -148,7 +148,9 @@ def choose(rows):
         best = min(scored, key=lambda row: row["holdout_nrmse"])
         others = sorted(row["holdout_nrmse"] for row in scored if row is not best)
         margin = f" (next best {others[0]:.4f})" if others else ""
-        return best["damping"], f"lowest hold-out NRMSE {best['holdout_nrmse']:.4f}{margin}"
+        return best[
+            "damping"
+        ], f"lowest hold-out NRMSE* {best['holdout_nrmse']:.4f}{margin} (* noise-corrected)"
     best = min(rows, key=lambda row: row["bic"])
     return best["damping"], f"no hold-out prediction succeeded: lowest BIC {best['bic']:.6g}"
 
