@@ -1,4 +1,5 @@
-"""Arguments `jaxsoft` commands share: `--quiet`, `--help-config` and `--sidecar`."""
+"""Arguments `jaxsoft` commands share: `--quiet`, `--help-config`, `--out`/`--force`, `--sidecar`;
+and the interrupt message of commands that write only at the end."""
 
 from __future__ import annotations
 
@@ -7,13 +8,28 @@ import argparse
 
 def common_arguments(parser, schema):
     """Add `--quiet` and `--help-config` (prints `schema`'s documentation and exits) to `parser`."""
-    parser.add_argument("--quiet", action="store_true", help="no progress lines (errors and results only)")
+    quiet_argument(parser)
     parser.add_argument(
         "--help-config",
         action=_HelpConfig,
         schema=schema,
         help="print every config key (type, unit, default)",
     )
+
+
+def quiet_argument(parser):
+    parser.add_argument("--quiet", action="store_true", help="no progress lines (errors and results only)")
+
+
+def output_arguments(parser, default):
+    """Add `--out` (default folder `default`, in words) and `--force`."""
+    parser.add_argument("--out", help=f"output folder (default: {default})")
+    parser.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
+
+
+def nothing_written(args):
+    """What an interrupt leaves of a command that writes its outputs only at the end."""
+    return "nothing written (outputs are written only at the end): rerun the same command"
 
 
 class _HelpConfig(argparse.Action):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from jaxsoft.commands._common import nothing_written, output_arguments, quiet_argument
+
 # Frames whose weighted Jacobian is worse conditioned than this are reported as not determined.
 MAX_CONDITION = 1e8
 
@@ -19,14 +21,9 @@ def register(subparsers):
         "(reprojection RMSE per marker, frames not determined).",
     )
     parser.add_argument("log", metavar="LOG", help="experiment log (CSV or NPZ with a sidecar)")
-    parser.add_argument("--out", help="output folder (default: <log stem>_kinematics)")
-    parser.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines (errors and results only)")
-    parser.set_defaults(run=run, interrupted=interrupted)
-
-
-def interrupted(args):
-    return "nothing written (outputs are written only at the end): rerun the same command"
+    output_arguments(parser, "<log stem>_kinematics")
+    quiet_argument(parser)
+    parser.set_defaults(run=run, interrupted=nothing_written)
 
 
 def run(args) -> int:

@@ -6,7 +6,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from jaxsoft.commands._common import sidecar_argument, sidecars_for
+from jaxsoft.commands._common import (
+    nothing_written,
+    output_arguments,
+    quiet_argument,
+    sidecar_argument,
+    sidecars_for,
+)
 
 
 def register(subparsers):
@@ -27,16 +33,10 @@ def register(subparsers):
         help="initial state: fitted to the first 0.2 s (default), smoothed log at the first sample, "
         "or the first measured q at rest",
     )
-    parser.add_argument("--out", help="output folder (default: <first log stem>_predict)")
+    output_arguments(parser, "<first log stem>_predict")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    parser.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines (errors and results only)")
-    parser.set_defaults(run=run, interrupted=interrupted)
-
-
-def interrupted(args):
-    """What an interrupt leaves: nothing (outputs are written at the end)."""
-    return "nothing written (outputs are written only at the end): rerun the same command"
+    quiet_argument(parser)
+    parser.set_defaults(run=run, interrupted=nothing_written)
 
 
 def run(args) -> int:
