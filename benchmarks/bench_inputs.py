@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import datetime
-import json
 import os
 import platform
 import statistics
@@ -33,6 +31,7 @@ import time
 from pathlib import Path
 from unittest import mock
 
+import _record
 import jax
 import jax.numpy as jnp
 
@@ -156,17 +155,7 @@ def main():
               f"{compile_s[name]:10.1f}")  # fmt: skip
     for kind, difference in same.items():
         print(f"{kind}: max |stored - unstored| of the final states = {difference:.3g}")
-    record = {
-        "benchmark": "inputs",
-        "command": " ".join([Path(sys.executable).name] + sys.argv),
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "machine": {
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-            "device": str(jax.devices()[0]),
-            "load_1min": os.getloadavg()[0],
-        },
-        "jax_version": jax.__version__,
+    record = _record.header("inputs", jax) | {
         "setup": {
             "model": "PCC(3)",
             "dtype": "float32",
@@ -186,9 +175,7 @@ def main():
         "walls_s": walls,
         "cpu_s": cpus,
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    _record.write(args.out, record)
 
 
 if __name__ == "__main__":

@@ -14,14 +14,12 @@ benchmarks/results/kinematics.json.
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
 import os
 import platform
-import sys
 import time
 from pathlib import Path
 
+import _record
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -92,25 +90,12 @@ def main():
         print(f"{row['case']:46s} {row['frames_per_s']:10.0f} {ratio:6.2f} {row['max_error']:12.2e}")
     met = rows[0]["frames_per_s"] >= TARGET_FRAMES_PER_S
     print(f"target >= {TARGET_FRAMES_PER_S} frames/s (default, batched): {'met' if met else 'NOT met'}")
-    record = {
-        "benchmark": "kinematics",
-        "command": " ".join([Path(sys.executable).name] + sys.argv),
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor(),
-            "cpus": os.cpu_count(),
-            "device": str(jax.devices()[0]),
-            "load_average_1min": os.getloadavg()[0],
-        },
-        "jax_version": jax.__version__,
+    record = _record.header("kinematics", jax) | {
         "setup": {"model": "PCC(3)", "markers": 4, "frames": args.frames, "dtype": "float64"},
         "target_frames_per_s": TARGET_FRAMES_PER_S,
         "results": rows,
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    _record.write(args.out, record)
 
 
 if __name__ == "__main__":

@@ -15,8 +15,6 @@ benchmarks/results/simulate.json.
 from __future__ import annotations
 
 import argparse
-import datetime
-import json
 import os
 import platform
 import statistics
@@ -25,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+import _record
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -243,17 +242,7 @@ def main():
     for name, value, unit, note in rows:
         met = verdict(name, value)
         print(f"{name:30s} {value:14.4g}  {unit:16s} {met:>10s}  {note}")
-    record = {
-        "benchmark": "simulate",
-        "command": " ".join([Path(sys.executable).name] + sys.argv),
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "machine": {
-            "platform": platform.platform(),
-            "processor": platform.processor(),
-            "cpus": os.cpu_count(),
-            "device": str(jax.devices()[0]),
-        },
-        "jax_version": jax.__version__,
+    record = _record.header("simulate", jax) | {
         "setup": {
             "model": "PCC(3)",
             "params": "Params.soft_arm(3)",
@@ -266,9 +255,7 @@ def main():
         "results": results,
         "notes": {name: note for name, _, _, note in rows if note},
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    _record.write(args.out, record)
 
 
 if __name__ == "__main__":

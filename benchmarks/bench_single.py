@@ -21,7 +21,6 @@ core (`sched_setaffinity`).
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
 import platform
@@ -29,6 +28,8 @@ import statistics
 import subprocess
 import sys
 from pathlib import Path
+
+import _record
 
 SMALL_LOOPS = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
 # name -> (XLA_FLAGS, environment, pinned to one core, `rollout` keyword arguments)
@@ -187,11 +188,7 @@ def main():
         print(f"{name:30s} {rate[name]:9.4g} {rate[name] / rate['default']:9.2f} {best[name]:9.4g} "
               f"{best[name] / best['default']:9.2f} {cores[name]:8.2f} {cpu_us[name]:7.2f} "
               f"{setup[name]['compile_s']:9.1f} {difference[name]:9.2g}")  # fmt: skip
-    record = {
-        "benchmark": "single",
-        "command": " ".join([Path(sys.executable).name] + sys.argv),
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_1min": os.getloadavg()[0]},
+    record = _record.header("single") | {
         "options": {
             name: dict(zip(("xla_flags", "env", "pinned", "rollout_kwargs"), OPTIONS[name])) for name in names
         },
@@ -208,9 +205,7 @@ def main():
         "walls_s": walls,
         "cpu_s": cpus,
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
-    print(f"wrote {args.out}")
+    _record.write(args.out, record)
 
 
 if __name__ == "__main__":
