@@ -67,7 +67,7 @@ def node_dynamics_terms(model, params, q, qd):
     B, E = model.elastic_forces(params, q)
     G = model.generalized_gravity(params, q, mu, J)
     V = coriolis_from_nodes(mu, model.node_mass_gradient(params, q), J, a, qd)
-    return M, V + G + B + E + model.damping_matrix(params, q, M) @ qd
+    return M, V + G + B + E + model.damping_force(params, q, qd, M)
 
 
 def node_acceleration(model, params, q, qd, tau):

@@ -131,12 +131,19 @@ class ContinuumModel:
 
         return jnp.diag(jax.hessian(elastic)(q))
 
+    def diagonal_damping(self, params, q):
+        """The diagonal part of `D(q)`, shape `(2N,)`: `damping + loss_time * strain_stiffness`."""
+        return params.damping + params.loss_time * self.strain_stiffness(params, q)
+
     def damping_matrix(self, params, q, M=None):
         """`D(q)` of the dissipation `1/2 qd^T D qd` (the sum of the three models), shape
         `(2N, 2N)`: `diag(damping + loss_time * strain_stiffness) + rayleigh M(q)`."""
         M = self.mass_matrix(params, q) if M is None else M
-        diagonal = params.damping + params.loss_time * self.strain_stiffness(params, q)
-        return jnp.diag(diagonal) + params.rayleigh * M
+        return jnp.diag(self.diagonal_damping(params, q)) + params.rayleigh * M
+
+    def damping_force(self, params, q, qd, M):
+        """`D(q) qd` without forming `D`, shape `(2N,)` (`M` the mass matrix at `q`)."""
+        return self.diagonal_damping(params, q) * qd + params.rayleigh * (M @ qd)
 
     def dissipated_power(self, params, q, qd):
         """`qd^T D(q) qd`, W: the power the dampers take out, never negative."""

@@ -153,7 +153,7 @@ class PCC(ContinuumModel):
         M, force = self._inertia_and_forces(params, [q[i] for i in range(n2)], [qd[i] for i in range(n2)], False)
         B, E = self.elastic_forces(params, q)
         M = jnp.stack([jnp.stack(row) for row in M])
-        return M, jnp.stack(force) + B + E + self.damping_matrix(params, q, M) @ qd
+        return M, jnp.stack(force) + B + E + self.damping_force(params, q, qd, M)
 
     def acceleration_parts(self, params, q, qd, tau):
         """`acceleration` as a scalar program: lists of 2N scalars in, a list out (see
