@@ -55,6 +55,19 @@ def _raise_for(signum, frame):
     raise stop
 
 
+def _quiet_swallowed_stop(previous_hook):
+    """A `sys.unraisablehook` that stays silent about our own signal exceptions when Python
+    swallowed them (raised inside a garbage-collector callback, say): they are in `PENDING`
+    and raised again at the next progress line. Anything else goes to `previous_hook`."""
+
+    def hook(unraisable):
+        if isinstance(unraisable.exc_value, (KeyboardInterrupt, Terminated)) and PENDING:
+            return
+        previous_hook(unraisable)
+
+    return hook
+
+
 # Exit codes of a run stopped by a signal: 128 + the signal number, as shells report.
 INTERRUPT_CODES = {KeyboardInterrupt: 128 + signal.SIGINT, Terminated: 128 + signal.SIGTERM}
 
@@ -84,6 +97,7 @@ def main(argv=None) -> int:
     in_main_thread = threading.current_thread() is threading.main_thread()
     signals = (signal.SIGINT, signal.SIGTERM)
     previous = [signal.signal(sig, _raise_for) for sig in signals] if in_main_thread else None
+    previous_hook, sys.unraisablehook = sys.unraisablehook, _quiet_swallowed_stop(sys.unraisablehook)
     try:
         return int(args.run(args) or 0)
     except (ValueError, FileNotFoundError, FileExistsError, PermissionError) as error:
@@ -98,6 +112,7 @@ def main(argv=None) -> int:
         )
         return INTERRUPT_CODES[type(stop)]
     finally:
+        sys.unraisablehook = previous_hook
         if in_main_thread:
             for sig, handler in zip(signals, previous):
                 signal.signal(sig, handler)

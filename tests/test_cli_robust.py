@@ -289,3 +289,32 @@ def test_a_swallowed_interrupt_stops_at_the_next_progress_line():
             _progress.Progress(quiet=True)("the next stage")
     finally:
         _progress.PENDING.clear()
+
+
+def test_a_swallowed_interrupt_prints_no_traceback_but_other_unraisables_do():
+    """Python reports the swallowed exception ("Exception ignored in ...") through
+    `sys.unraisablehook`: ours stays silent about a signal kept in PENDING, and passes
+    everything else on."""
+    import types
+
+    from jaxsoft.commands import _progress
+
+    seen = []
+    hook = cli._quiet_swallowed_stop(seen.append)
+
+    def unraisable(exc):
+        return types.SimpleNamespace(exc_value=exc, exc_type=type(exc), exc_traceback=None, object=None)
+
+    _progress.PENDING.append(KeyboardInterrupt)
+    try:
+        hook(unraisable(KeyboardInterrupt()))
+        hook(unraisable(cli.Terminated()))
+        assert seen == []
+        other = unraisable(RuntimeError("a real bug"))
+        hook(other)
+        assert seen == [other]
+    finally:
+        _progress.PENDING.clear()
+    stray = unraisable(KeyboardInterrupt())
+    hook(stray)  # not one of ours: no signal was received
+    assert seen[-1] is stray
