@@ -116,5 +116,5 @@ def test_fit_recovers_kb_gain_and_lag_from_off_starts(run):
         np.testing.assert_allclose(fit.values[name], np.asarray(value), rtol=1e-3, err_msg=name)
         low, high = fit.interval95(name)
         assert np.all((low <= value) & (value <= high)) and np.all(high / low < 2.0), name
-    with pytest.raises(ValueError, match=r"cannot fit \['mass'\]"):
-        fit_observations(MODEL, start, channels, CALIBRATION, Y0, run, free=("mass",))
+    with pytest.raises(ValueError, match=r"cannot fit \['stiffness'\]"):
+        fit_observations(MODEL, start, channels, CALIBRATION, Y0, run, free=("stiffness",))

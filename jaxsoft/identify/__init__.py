@@ -10,13 +10,15 @@ from jaxsoft.identify.fit import FitResult as FitResult
 from jaxsoft.identify.fit import fit as fit
 from jaxsoft.identify.metrics import Trace as Trace
 from jaxsoft.identify.metrics import nrmse as nrmse
+from jaxsoft.identify.observation_fit import ObservationFit as ObservationFit
+from jaxsoft.identify.observation_fit import fit_experiment as fit_experiment
 from jaxsoft.identify.problem import Problem as Problem
 from jaxsoft.identify.problem import Variables as Variables
 from jaxsoft.identify.problem import loss as loss
 from jaxsoft.identify.problem import make_problem as make_problem
 from jaxsoft.identify.problem import residuals as residuals
+from jaxsoft.identify.selection import Selection as Selection
+from jaxsoft.identify.selection import select_damping as select_damping
 from jaxsoft.identify.solvers import Solution as Solution
 from jaxsoft.identify.solvers import levenberg_marquardt as levenberg_marquardt
 from jaxsoft.identify.solvers import minimize_optax as minimize_optax
-from jaxsoft.identify.selection import Selection as Selection
-from jaxsoft.identify.selection import select_damping as select_damping

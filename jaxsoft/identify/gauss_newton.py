@@ -81,9 +81,16 @@ def normal_equations(problem, method, log_params, states, n_sub):
         return _value_and_jacobian(f, x, method)
 
     r, jac = jax.vmap(one)(states, seg.tau, seg.q, seg.weight)
+    return blocks_of(r, jac, P, problem.free_states, problem.robust, problem.robust_scale)
+
+
+def blocks_of(r, jac, P, free_states, robust=None, robust_scale=1.0):
+    """`NormalEquations` of per-segment residuals `r` `(S, R)` and their Jacobians `jac`
+    `(S, R, P [+ 4N])` (the `P` shared unknowns first, then the segment's own state when
+    `free_states`), scaled for the `robust` loss."""
     s = r**2
-    scale = jnp.sqrt(robust_weight(s, problem.robust, problem.robust_scale))
-    cost = jnp.sum(robust_cost(s, problem.robust, problem.robust_scale))
+    scale = jnp.sqrt(robust_weight(s, robust, robust_scale))
+    cost = jnp.sum(robust_cost(s, robust, robust_scale))
     r, jac = r * scale, jac * scale[..., None]
     Jt = jac[..., :P]
     out = NormalEquations(
@@ -92,7 +99,7 @@ def normal_equations(problem, method, log_params, states, n_sub):
         Htt=jnp.einsum("srp,srk->pk", Jt, Jt),
         gt=jnp.einsum("srp,sr->p", Jt, r),
     )
-    if not problem.free_states:
+    if not free_states:
         return out
     Jy = jac[..., P:]
     return dataclasses.replace(

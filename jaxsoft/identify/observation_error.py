@@ -59,12 +59,22 @@ class ObservedRun:
 def observed(model, params, channels, calibration, y0, run, n_sub):
     """Observations `(F, K)` of the rollout from `y0` `(4N,)` through `run`'s inputs (no
     noise), with `n_sub` RK4 sub-steps per input sample; and the rollout's `Status`."""
-    n = model.n_sections
     u = effective_inputs(run.u, run.dt_u, channels)
-    actuation = Actuation(SampledInputs(u, run.dt_u, jnp.zeros((), u.dtype)), run.actuators, n)
-    ys, status = rollout(model, params, y0, actuation, dt=run.dt_u, n_saves=u.shape[0] - 1, n_sub=n_sub)
+    return observed_through(model, params, calibration, y0, u, run.dt_u, run.t_obs, run, n_sub)
+
+
+def observed_through(model, params, calibration, y0, u, dt_u, t_obs, run, n_sub, batched=False):
+    """Observations `(F, K)` at times `t_obs` `(F,)` s of the rollout from `y0` `(4N,)`
+    through effective inputs `u` `(L, K_u)` (after gain, offset and lag) sampled every
+    `dt_u` s from t = 0, driving `run.actuators`, seen by `run.sensors` after the
+    calibration's delay; and the rollout's `Status`. `batched`: the layout for `jax.vmap`
+    of forward-mode rollouts (scanned RK4 stages, as the Gauss-Newton blocks)."""
+    n = model.n_sections
+    actuation = Actuation(SampledInputs(u, dt_u, jnp.zeros((), u.dtype)), run.actuators, n)
+    ys, status = rollout(model, params, y0, actuation, dt=dt_u, n_saves=u.shape[0] - 1, n_sub=n_sub,
+                         batched=batched, scan_stages=batched)  # fmt: skip
     delay = jnp.zeros((), u.dtype) if calibration is None else calibration.delay
-    q = states_at(run.t_obs - delay, 0.0, run.dt_u, ys[:, : 2 * n], ys[:, 2 * n :])
+    q = states_at(t_obs - delay, 0.0, dt_u, ys[:, : 2 * n], ys[:, 2 * n :])
     return jax.vmap(lambda q_: observe(model, q_, run.sensors, calibration))(q), status
 
 

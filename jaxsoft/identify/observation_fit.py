@@ -1,101 +1,319 @@
-"""A fit in observation space: `Params` fields and channel gains and lags from markers.
+"""A fit in observation space by multiple shooting: `Params` fields, channel gains,
+offsets and lags, and the tracker calibration, from markers or poses and raw inputs.
 
-    result = fit_observations(model, params, channels, calibration, y0, run, free=("kb", "gain", "lag"))
+    fit = fit_experiment("data/tendon_arm.csv", start={"kb": ..., "ke": ..., "damping": ...},
+                         free=("kb", "ke", "rest_length", "damping", "gain", "lag"))
 
-Levenberg-Marquardt on `observation_residuals` (one shooting from `y0`, e.g. the first
-frame's `q` from `invert_markers`, at rest) over the logarithms of the free values
-(positive by construction, relative steps), forward-mode Jacobians; 95 % intervals from
-the Gauss-Newton covariance of the weighted residuals (noise stds known: no rescaling).
+The raw inputs go through the channels (gain, offset, lag: `jaxsoft.actuation`) over the
+whole log first, so the lag's state carries across segments; then the log is cut into
+segments of `segment_s` seconds of input samples. Each segment is rolled out from its own
+initial state (a free unknown, started from the per-frame kinematic inversion, smoothed)
+and observed at the frames that fall in it (`observation_error.observed_through`).
+Levenberg-Marquardt (`solvers.levenberg_marquardt`) on the bordered block-diagonal
+Gauss-Newton system, forward-mode Jacobians; 95 % intervals from the Schur complement
+(`uncertainty.summarize`, scaled by chi^2/dof as the joint-space fit).
+
+The unknowns `theta`: the logarithms of the free `Params` fields, gains and lags (positive
+by construction, relative steps), and the channel offsets, tracker base (m), angle (rad)
+and delay (s) as they are (either sign).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.identify.observation_error import observation_residuals
+from jaxsoft.actuation import effective_inputs
+from jaxsoft.identify.gauss_newton import _value_and_jacobian, blocks_of
+from jaxsoft.identify.observation_error import ObservedRun, observed_through
+from jaxsoft.identify.observation_segments import ObservedSegments, cut_segments, initial_states, joint_log
+from jaxsoft.identify.observation_unknowns import LINEAR_FIELDS, ObservationFree
+from jaxsoft.identify.output_error import substeps_at
+from jaxsoft.identify.parameterization import FITTABLE
+from jaxsoft.identify.problem import Variables
+from jaxsoft.identify.solvers import assemble, levenberg_marquardt
+from jaxsoft.identify.uncertainty import Z95, summarize
+from jaxsoft.integrate import OK
+from jaxsoft.params import Params
 
-PARAM_FIELDS = ("kb", "ke", "rest_length", "damping")
-CHANNEL_FIELDS = ("gain", "lag")
+DEFAULT_FREE = ("kb", "ke", "rest_length", "damping", "gain", "lag")
+# Start of a free lag whose given (or sidecar) value is 0, s.
+LAG_START_S = 0.01
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class ObservationProblem:
+    """What the solver needs: the data (`run`, `segments`), the fixed values (`params`,
+    `channels`, `calibration`), bounds on `theta` and (no) priors; static `model`, `free`
+    (`ObservationFree`), `free_states`."""
+
+    run: ObservedRun
+    segments: ObservedSegments
+    params: Params
+    channels: object
+    calibration: object
+    lower: jax.Array
+    upper: jax.Array
+    prior_mean: jax.Array
+    prior_std: jax.Array
+    model: object = dataclasses.field(metadata={"static": True})
+    free: ObservationFree = dataclasses.field(metadata={"static": True})
+    free_states: bool = dataclasses.field(default=True, metadata={"static": True})
+
+
+@functools.partial(jax.jit, static_argnums=(1,))
+def normal_equations(problem, method, theta, states, n_sub):
+    """`NormalEquations` at `theta` `(P,)`, `states` `(S, 4N)` with `n_sub` RK4 sub-steps
+    per input sample. The effective inputs and their tangents in `theta` are computed once
+    over the whole log (the lag is a recursion over it); each segment's Jacobian in
+    `[theta, its state]` is one vmapped batch of rollouts (`method` `"fd"`: forward
+    differences, compiles several times faster; `"jvp"`: forward mode), its input slice
+    linear in `theta` with those tangents (exact at `theta`)."""
+    free, run, seg = problem.free, problem.run, problem.segments
+    P, L = theta.shape[0], seg.length
+
+    def inputs(x):
+        _, channels, _ = free.unpack(x, problem.params, problem.channels, problem.calibration)
+        return effective_inputs(run.u, run.dt_u, channels)
+
+    basis = jnp.eye(P, dtype=theta.dtype)
+    u, du = jax.vmap(lambda v: jax.jvp(inputs, (theta,), (v,)), out_axes=(None, 0))(basis)
+
+    def one(y0, start, t, y, weight):
+        u0 = jax.lax.dynamic_slice_in_dim(u, start, L, axis=0)
+        du0 = jax.lax.dynamic_slice_in_dim(du, start, L, axis=1)
+
+        def f(x):
+            params, _, calibration = free.unpack(x[:P], problem.params, problem.channels, problem.calibration)
+            u_seg = u0 + jnp.tensordot(x[:P] - theta, du0, axes=1)
+            y0_ = x[P:] if problem.free_states else y0
+            h, status = observed_through(
+                problem.model, params, calibration, y0_, u_seg, run.dt_u, t, run, n_sub, batched=True
+            )
+            r = ((h - y) * weight).reshape(-1)
+            return jnp.where(status.code == OK, r, jnp.inf)
+
+        x = jnp.concatenate([theta, y0]) if problem.free_states else theta
+        return _value_and_jacobian(f, x, method)
+
+    r, jac = jax.vmap(one)(states, seg.start, seg.t, seg.y, seg.weight)
+    return blocks_of(r, jac, P, problem.free_states)
 
 
 @dataclasses.dataclass(frozen=True)
 class ObservationFit:
-    """`params`, `channels` at the optimum; `values`, `std_errors` `{name: (n,)}` in SI;
-    `cost` (sum of squared weighted residuals) and `iterations`."""
+    """The outcome of `fit_experiment` / `fit_observations`.
+
+    `params`, `channels`, `calibration` at the optimum; `values`, `std_errors`
+    `{name: (n,)}` in SI; `labels` per entry of `theta`; `cost` (sum of squared weighted
+    residuals), `chi2_dof`; `iterations`, `converged`, `message`, `seconds`; `states`
+    `(S, 4N)` the segment start states; `warnings` (identifiability, bounds); `n_sub`;
+    `linear` the names fitted as they are; `start` the `Params` the solver started from.
+    """
 
     params: object
     channels: object
+    calibration: object
     values: dict
     std_errors: dict
+    labels: list
     cost: float
+    chi2_dof: float
     iterations: int
+    converged: bool
+    message: str
+    seconds: float
+    states: np.ndarray
+    warnings: list
+    n_sub: int
+    linear: tuple = ()
+    start: object = None
 
     def interval95(self, name):
-        """`(low, high)` of the 95 % interval of `name` (log-normal: exp(log value +- 1.96 sd_log))."""
-        value, sd = self.values[name], self.std_errors[name] / self.values[name]
-        return value * np.exp(-1.96 * sd), value * np.exp(1.96 * sd)
+        """`(low, high)` of the 95 % interval of `name`: `value +- 1.96 sd` for the fields
+        fitted as they are (offset, base, angle, delay), else log-normal
+        (`exp(log value +- 1.96 sd_log)`)."""
+        value, sd = self.values[name], self.std_errors[name]
+        if name in self.linear:
+            return value - Z95 * sd, value + Z95 * sd
+        with np.errstate(over="ignore", invalid="ignore"):
+            factor = np.exp(Z95 * sd / value)
+        return value / factor, value * factor
+
+    def summary(self):
+        """One line per free entry: value, 95 % interval."""
+        lines = []
+        for name in self.values:
+            low, high = self.interval95(name)
+            for i, (v, lo, hi) in enumerate(zip(self.values[name], low, high)):
+                label = name if self.values[name].size == 1 else f"{name}[{i + 1}]"
+                lines.append(f"{label:>14} = {v:.6g}  (95 %: {lo:.6g} to {hi:.6g})")
+        return "\n".join(lines)
+
+
+def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd", callback=None):
+    """Levenberg-Marquardt on `problem` from `(theta, states)`; **returns** `ObservationFit`."""
+    n_sub_ = jnp.int32(n_sub)
+
+    def blocks(log_params, states_):
+        return normal_equations(problem, jacobian, jnp.asarray(log_params), jnp.asarray(states_), n_sub_)
+
+    try:
+        solution, at = levenberg_marquardt(
+            problem,
+            blocks,
+            Variables(theta, states),
+            max_iter=max_iter,
+            ftol=ftol,
+            xtol=1e-10,
+            callback=callback,
+        )
+    except ValueError as error:
+        raise ValueError(f"fit_experiment: {error} (or raise n_sub)") from None
+    theta = np.asarray(solution.variables.log_params)
+    H, _, cost = assemble(problem, at, theta)
+    free = problem.free
+    seen = int(np.count_nonzero(np.asarray(problem.segments.weight)))
+    stats = summarize(theta, H, cost, seen, free.labels())
+    linear = free.linear()
+    # `summarize` reads theta as logarithms; the linear entries are their values.
+    sd_theta = np.sqrt(np.maximum(np.diag(stats.covariance_log), 0.0))
+    sd_theta = np.where(np.isfinite(stats.std_error), sd_theta, np.inf)
+    value = np.where(linear, theta, np.exp(np.where(linear, 0.0, theta)))
+    std = np.where(linear, sd_theta, value * sd_theta)
+    params, channels, calibration = free.unpack(
+        jnp.asarray(theta), problem.params, problem.channels, problem.calibration
+    )
+    return ObservationFit(
+        params=params, channels=channels, calibration=calibration,
+        values={name: value[part] for name, part in free.slices().items()},
+        std_errors={name: std[part] for name, part in free.slices().items()},
+        labels=free.labels(), cost=float(cost), chi2_dof=float(stats.residual_variance),
+        iterations=solution.iterations, converged=solution.converged, message=solution.message,
+        seconds=solution.seconds, states=np.asarray(solution.variables.states), warnings=stats.warnings,
+        n_sub=int(n_sub), linear=tuple(name for name in free.names if name in LINEAR_FIELDS),
+    )  # fmt: skip
+
+
+def make_observation_problem(model, params, channels, calibration, run, segments, free, free_states=True,
+                             bounds=None):  # fmt: skip
+    """The `ObservationProblem`; `bounds` `{name: (low, high)}` in SI (either may be None)."""
+    free = ObservationFree(tuple(free), model.n_sections, int(run.u.shape[1]))
+    lower, upper = np.full(free.size, -np.inf), np.full(free.size, np.inf)
+    linear = free.linear()
+    for name, (lo, hi) in (bounds or {}).items():
+        if name not in free.names:
+            raise ValueError(f"fit_experiment: bounds given for {name!r}, which is not free ({free.names})")
+        part = free.slices()[name]
+        to_theta = (lambda v: v) if linear[part][0] else (lambda v: np.log(np.maximum(v, 1e-300)))
+        lower[part] = -np.inf if lo is None else to_theta(float(lo))
+        upper[part] = np.inf if hi is None else to_theta(float(hi))
+    nan = jnp.full(free.size, jnp.nan)
+    return ObservationProblem(
+        run, segments, params, channels, calibration, jnp.asarray(lower), jnp.asarray(upper), nan, nan,
+        model, free, bool(free_states),
+    )  # fmt: skip
 
 
 def fit_observations(model, params, channels, calibration, y0, run, *, free=("kb", "gain", "lag"), n_sub=1,
                      iterations=30, tolerance=1e-10):  # fmt: skip
-    """Fit the `free` fields (of `PARAM_FIELDS` and `CHANNEL_FIELDS`) from their values in
-    `params`, `channels`; the rest stay fixed. Raises `ValueError` for an unknown name or
-    a start whose rollout fails. **Returns:** `ObservationFit`."""
-    unknown = [name for name in free if name not in PARAM_FIELDS + CHANNEL_FIELDS]
-    if unknown:
+    """Single shooting: one rollout of the whole `run` (`ObservedRun`) from the known
+    state `y0` `(4N,)` (e.g. at rest), the `free` fields fitted from their values in
+    `params`, `channels`, `calibration`. **Returns:** `ObservationFit`."""
+    from jaxsoft.observe import Calibration
+
+    calibration = Calibration.identity(run.u.dtype) if calibration is None else calibration
+    segments = cut_segments(run, float(run.dt_u) * (run.u.shape[0] - 1), float(calibration.delay))
+    problem = make_observation_problem(model, params, channels, calibration, run, segments, free, False)
+    theta = problem.free.pack(params, channels, calibration)
+    return solve(problem, theta, np.asarray(y0)[None, :], n_sub=n_sub, max_iter=iterations, ftol=tolerance)
+
+
+# Start fields `fit_experiment` cannot take from a sidecar: the user gives them.
+NEEDS_START = ("kb", "ke", "damping")
+
+
+def start_params(log, start):
+    """`Params` to start from: `start` (a `Params`, or a dict of fields over the sidecar's
+    `section_mass_kg`, `gravity_m_s2` and `section_lengths_m` as rest lengths).
+    `ValueError` naming what is missing."""
+    if isinstance(start, Params):
+        return start
+    start = dict(start or {})
+    meta = log.meta
+    fields = {"mass": meta.get("section_mass_kg"), "rest_length": meta.get("section_lengths_m"),
+              "gravity": meta.get("gravity_m_s2", 9.81)}  # fmt: skip
+    fields = {name: value for name, value in fields.items() if value is not None} | start
+    missing = [name for name in ("mass", "rest_length", *NEEDS_START) if name not in fields]
+    if missing:
         raise ValueError(
-            f"fit_observations: cannot fit {unknown}; choose from {PARAM_FIELDS + CHANNEL_FIELDS}"
+            f"fit_experiment: give start values for {missing} (start={{...}}; mass and rest lengths may "
+            "come from the sidecar's section_mass_kg and section_lengths_m)"
         )
-    start = {
-        name: jnp.asarray(getattr(channels if name in CHANNEL_FIELDS else params, name)) for name in free
-    }
-    sizes = [start[name].size for name in free]
+    return Params(**fields)
 
-    def unpack(theta):
-        values, at = {}, 0
-        for name, size in zip(free, sizes):
-            values[name] = jnp.exp(theta[at : at + size])
-            at += size
-        p = params.replace(**{k: v for k, v in values.items() if k in PARAM_FIELDS})
-        c = dataclasses.replace(channels, **{k: v for k, v in values.items() if k in CHANNEL_FIELDS})
-        return p, c
 
-    def residuals(theta):
-        p, c = unpack(theta)
-        return observation_residuals(model, p, c, calibration, y0, run, n_sub)
+def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=None, calibration=None,
+                   segment_s=0.5, n_sub=None, max_iter=40, ftol=1e-6, noise_std=None, bounds=None,
+                   initialize=True, window_s=0.05, callback=None):  # fmt: skip
+    """Fit an experiment log by multiple shooting in observation space (module docstring).
 
-    evaluate = jax.jit(lambda theta: (residuals(theta), jax.jacfwd(residuals)(theta)))
-    cost_of = jax.jit(lambda theta: jnp.sum(residuals(theta) ** 2))
-    theta = jnp.log(jnp.concatenate([start[name].reshape(-1) for name in free]))
-    r, J = evaluate(theta)
-    cost = float(jnp.sum(r**2))
-    if not np.isfinite(cost):
-        raise ValueError("fit_observations: the rollout fails at the start values: check them and n_sub")
-    damping, done = 1e-3, 0
-    for done in range(1, iterations + 1):
-        A, g = J.T @ J, J.T @ r
-        step = jnp.linalg.solve(A + damping * jnp.diag(jnp.diagonal(A)), g)
-        trial = theta - step
-        trial_cost = float(cost_of(trial))
-        if trial_cost < cost:
-            converged = cost - trial_cost <= tolerance * cost
-            theta, cost, damping = trial, trial_cost, max(damping / 10, 1e-12)
-            r, J = evaluate(theta)
-            if converged:
-                break
-        else:
-            damping *= 10
-            if damping > 1e12:
-                break
-    sd_log = np.sqrt(np.diagonal(np.linalg.inv(np.asarray(J.T @ J))))
-    p, c = unpack(theta)
-    values, errors, at = {}, {}, 0
-    for name, size in zip(free, sizes):
-        values[name] = np.exp(np.asarray(theta[at : at + size]))
-        errors[name] = values[name] * sd_log[at : at + size]
-        at += size
-    return ObservationFit(p, c, values, errors, cost, done)
+    **Arguments:** `log`: an `ExperimentLog` or its path (markers or a pose and raw
+    inputs); `start`: `Params` or a dict of start fields (`start_params`); `free`: names
+    of `Params` fields, `CHANNEL_FIELDS` and `CALIBRATION_FIELDS`; `channels` a `Channels`
+    or dict `{gain, offset, lag}` `(K,)` (default: the sidecar's; a free lag of 0 starts at
+    `LAG_START_S`); `calibration` a `Calibration` (default: identity); `segment_s` s of
+    inputs per shooting segment; `n_sub` RK4 sub-steps per input sample (default: from the
+    fastest mode at the start); `bounds` `{name: (low, high)}` SI; `noise_std` `(K,)`
+    (default: the sidecar's); `initialize`: refine the free `Params` fields' start by the
+    equation error on the inverted joints (`joint_log`, at the start's channels);
+    `callback(iteration, cost, lam, step)`.
+
+    **Returns:** `ObservationFit`. **Raises:** `ValueError` (a `LogError` for the log)
+    with what to change.
+    """
+    from jaxsoft.actuation import Channels
+    from jaxsoft.experiment import actuators_from_meta, invert_experiment, load_experiment
+    from jaxsoft.models.pcc import PCC
+    from jaxsoft.observe import Calibration
+
+    log = load_experiment(log) if not hasattr(log, "sensors") else log
+    where = log.meta.get("_sidecar", log.source)
+    if log.u is None:
+        raise ValueError(f"{where}: the experiment has no inputs (u1..uK) to drive the arm")
+    model = PCC(log.n_sections) if model is None else model
+    actuators, sidecar_channels = actuators_from_meta(log.meta, log.n_sections, where)
+    if isinstance(channels, dict):
+        channels = Channels(**{f.name: jnp.asarray(channels.get(f.name, getattr(sidecar_channels, f.name)), float)
+                               for f in dataclasses.fields(Channels)})  # fmt: skip
+    channels = sidecar_channels if channels is None else channels
+    if "lag" in free:
+        channels = dataclasses.replace(channels, lag=jnp.where(channels.lag > 0, channels.lag, LAG_START_S))
+    calibration = Calibration.identity() if calibration is None else calibration
+    params = start_params(log, start)
+    run = ObservedRun.of(log, actuators, noise_std)
+    inversion, _ = invert_experiment(log, model)
+    warnings = []
+    fields = tuple(name for name in free if name in FITTABLE)
+    if initialize and fields:
+        from jaxsoft.identify.equation_error import initialize as equation_error
+        from jaxsoft.identify.parameterization import FreeSet
+
+        estimate = equation_error(model, [joint_log(log, inversion, run, channels)], FreeSet(fields, model.n_sections),
+                                  params, window_s)  # fmt: skip
+        params, warnings = estimate.params, list(estimate.warnings)
+    segments = cut_segments(run, segment_s, float(calibration.delay))
+    states = initial_states(inversion.q, run.t_obs, segments, float(run.dt_u), window_s)
+    if n_sub is None:
+        n_sub, _ = substeps_at(model, params, states[:, : 2 * model.n_sections], float(run.dt_u))
+    problem = make_observation_problem(
+        model, params, channels, calibration, run, segments, free, True, bounds
+    )
+    theta = problem.free.pack(params, channels, calibration)
+    fit = solve(problem, theta, states, n_sub=n_sub, max_iter=max_iter, ftol=ftol, callback=callback)
+    return dataclasses.replace(fit, warnings=warnings + fit.warnings, start=params)

@@ -50,18 +50,24 @@ def weighted_residuals(model, params, y0, tau, q, weight, dt, n_sub, scan_stages
 
 
 def substeps(model, params, logs, omega_dt=0.5, n_probe=8):
-    """RK4 sub-steps per sample interval so that `omega_max h <= omega_dt` (accuracy) and
-    `rate_max h <= STABLE_RATE_H` (stability of heavily damped joints), with `omega_max`,
-    `rate_max` from `jaxsoft.models.analysis.fastest_mode_and_rate` over a few states of
-    the logs. Returns `(n_sub, omega_max)`; raises `ValueError` above `MAX_SUBSTEPS`."""
+    """RK4 sub-steps per sample interval of `logs`: `substeps_at` a few of their states.
+    Returns `(n_sub, omega_max)`; raises `ValueError` above `MAX_SUBSTEPS`."""
+    probes = [log.q[k] for log in logs for k in np.linspace(0, log.t.shape[0] - 1, n_probe).astype(int)]
+    return substeps_at(model, params, probes, logs[0].dt, omega_dt)
+
+
+def substeps_at(model, params, states, dt, omega_dt=0.5):
+    """RK4 sub-steps per sample interval of `dt` s so that `omega_max h <= omega_dt`
+    (accuracy) and `rate_max h <= STABLE_RATE_H` (stability of heavily damped joints), with
+    `omega_max`, `rate_max` from `jaxsoft.models.analysis.fastest_mode_and_rate` at the
+    joint vectors `states` (each `(2N,)`). Returns `(n_sub, omega_max)`; raises
+    `ValueError` above `MAX_SUBSTEPS`."""
     omega = rate = 0.0
-    for log in logs:
-        for k in np.linspace(0, log.t.shape[0] - 1, n_probe).astype(int):
-            o, r = _probe(model, params, jnp.asarray(log.q[k]))
-            omega, rate = max(omega, float(o)), max(rate, float(r))
+    for q in states:
+        o, r = _probe(model, params, jnp.asarray(q))
+        omega, rate = max(omega, float(o)), max(rate, float(r))
     if not (np.isfinite(omega) and np.isfinite(rate)):
         raise ValueError("the model's fastest mode is not finite at the logged states: check the parameters")
-    dt = logs[0].dt
     n_sub = max(1, math.ceil(omega * dt / omega_dt), math.ceil(rate * dt / STABLE_RATE_H))
     if n_sub > MAX_SUBSTEPS:
         raise ValueError(

@@ -1,0 +1,118 @@
+"""Multiple shooting in observation space (`jaxsoft.identify.fit_experiment`) on a synthetic
+tendon-driven experiment: markers only, inputs at 500 Hz, markers at 100 Hz, 1 mm noise.
+
+Protects: kb, ke, rest lengths, damping, the tendon gains and lags recovered from 3x off
+(equation-error start on the inverted markers, then Levenberg-Marquardt) within their
+95 % intervals; the intervals cover the truth in at least 16 of 20 noise seeds; bad
+requests get errors that say what to give.
+"""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsoft
+from jaxsoft.actuation import Channels, Tendon
+from jaxsoft.experiment import load_experiment, write_experiment
+from jaxsoft.identify import fit_experiment
+from jaxsoft.observe import Markers
+from jaxsoft.synthetic import observe_rollout
+
+MODEL = jaxsoft.PCC(n_sections=2)
+TRUE = jaxsoft.Params(mass=[0.3, 0.3], kb=[1.0, 0.6], ke=[2000.0, 1500.0], rest_length=[0.35, 0.35],
+                      damping=[3.0, 3.0, 0.05, 0.03])  # fmt: skip
+GAIN, LAG = np.array([0.85, 0.9]), np.array([0.03, 0.02])
+ARCS = [0.2, 0.35, 0.7]
+META = {
+    "n_sections": 2,
+    "section_mass_kg": [0.3, 0.3],
+    "section_lengths_m": [0.35, 0.35],
+    "markers": [{"arc_length_m": s, "offset_m": [0.0, 0.01]} for s in ARCS],
+    "marker_noise_m": 1e-3,
+    "inputs": [
+        {"unit": "N", "actuator": {"kind": "tendon", "offset_m": 0.03, "last_section": 1}},
+        {"unit": "N", "actuator": {"kind": "tendon", "offset_m": -0.03, "last_section": 2}},
+    ],
+}
+DT_U, OBS_DT, T1, NOISE = 1 / 500, 1 / 100, 3.0, 1e-3
+FREE = ("kb", "ke", "rest_length", "damping", "gain", "lag")
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory):
+    """`(log, clean)`: the experiment written and read back, and its noise-free markers."""
+    t_u = np.arange(round(T1 / DT_U) + 1) * DT_U
+    rng = np.random.default_rng(0)
+    freq = np.geomspace(0.2, 3.0, 8)
+    phase = rng.uniform(0, 2 * np.pi, (2, 8))
+    u = 12.0 + 3.0 * np.sin(2 * np.pi * freq[None, None] * t_u[:, None, None] + phase[None]).sum(axis=2)
+    actuators = (Tendon(jnp.asarray(0.03), 0), Tendon(jnp.asarray(-0.03), 1))
+    markers = Markers.at_arc(ARCS, [0.35, 0.35], offset=[[0.0, 0.01]] * len(ARCS))
+    channels = Channels(jnp.asarray(GAIN), jnp.zeros(2), jnp.asarray(LAG))
+    t, clean, _ = observe_rollout(MODEL, TRUE, actuators, u, DT_U, (markers,), obs_dt=OBS_DT, t1=T1,
+                                  channels=channels, n_sub=2)  # fmt: skip
+    path = tmp_path_factory.mktemp("tendon") / "arm.csv"
+    noisy = clean + NOISE * rng.normal(size=clean.shape)
+    write_experiment(path, t, noisy, META, t_u=t_u, u=u)
+    return load_experiment(path), np.asarray(clean)
+
+
+def truth():
+    values = {name: np.asarray(getattr(TRUE, name)) for name in ("kb", "ke", "rest_length", "damping")}
+    return values | {"gain": GAIN, "lag": LAG}
+
+
+def covered(fit):
+    """`{name: (n,) bool}`: the truth inside the fit's 95 % interval, entry by entry."""
+    out = {}
+    for name, value in truth().items():
+        low, high = fit.interval95(name)
+        out[name] = (low <= value) & (value <= high)
+    return out
+
+
+def off_start():
+    return {"kb": TRUE.kb * 3, "ke": TRUE.ke / 3, "rest_length": TRUE.rest_length * 1.1, "damping": TRUE.damping * 3}
+
+
+def test_recovers_everything_from_three_times_off(experiment):
+    log, _ = experiment
+    fit = fit_experiment(log, start=off_start(), channels={"gain": GAIN * 1.5, "lag": LAG * 3}, free=FREE)
+    assert fit.converged, fit.message
+    assert 0.8 < fit.chi2_dof < 1.2, fit.chi2_dof
+    for name, value in truth().items():
+        assert np.all(covered(fit)[name]), (name, fit.values[name], fit.interval95(name))
+        # Informative intervals; the extension damping (damping[1..N]) is weakly determined by
+        # 1 mm markers, its interval spans a factor of about 14 here.
+        low, high = fit.interval95(name)
+        widest = np.where(np.arange(low.size) < (2 if name == "damping" else 0), 30.0, 1.5)
+        assert np.all(high / low < widest), (name, low, high)
+    np.testing.assert_allclose(fit.values["kb"], TRUE.kb, rtol=0.02)
+    np.testing.assert_allclose(fit.values["gain"], GAIN, rtol=0.02)
+
+
+def test_intervals_cover_the_truth_in_at_least_16_of_20_seeds(experiment):
+    """Each entry's 95 % interval holds the truth in >= 16 of 20 noise seeds
+    (binomial(20, 0.95): P(< 16) = 0.3 %). Started at the truth: this tests the intervals."""
+    log, clean = experiment
+    start = {name: getattr(TRUE, name) for name in ("kb", "ke", "rest_length", "damping")}
+    hits = {name: np.zeros(np.size(value), int) for name, value in truth().items()}
+    for seed in range(20):
+        noise = NOISE * np.random.default_rng(100 + seed).normal(size=clean.shape)
+        fit = fit_experiment(dataclasses.replace(log, y=clean + noise), start=start, free=FREE, initialize=False,
+                             channels={"gain": GAIN, "lag": LAG})  # fmt: skip
+        for name, inside in covered(fit).items():
+            hits[name] += inside
+    assert min(int(h.min()) for h in hits.values()) >= 16, hits
+
+
+def test_bad_requests_say_what_to_give(experiment):
+    log, _ = experiment
+    with pytest.raises(ValueError, match=r"give start values for \['kb', 'ke', 'damping'\]"):
+        fit_experiment(log)
+    with pytest.raises(ValueError, match=r"cannot fit \['stiffness'\]"):
+        fit_experiment(log, start=off_start(), free=("kb", "stiffness"))
+    with pytest.raises(ValueError, match="has no inputs"):
+        fit_experiment(dataclasses.replace(log, u=None, t_u=None), start=off_start())
