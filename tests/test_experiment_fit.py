@@ -8,6 +8,7 @@ requests get errors that say what to give.
 """
 
 import dataclasses
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -38,6 +39,7 @@ META = {
 }
 DT_U, OBS_DT, T1, NOISE = 1 / 500, 1 / 100, 3.0, 1e-3
 FREE = ("kb", "ke", "rest_length", "damping", "gain", "lag")
+DATA = Path(__file__).resolve().parents[1] / "data"
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +76,12 @@ def covered(fit):
 
 
 def off_start():
-    return {"kb": TRUE.kb * 3, "ke": TRUE.ke / 3, "rest_length": TRUE.rest_length * 1.1, "damping": TRUE.damping * 3}
+    return {
+        "kb": TRUE.kb * 3,
+        "ke": TRUE.ke / 3,
+        "rest_length": TRUE.rest_length * 1.1,
+        "damping": TRUE.damping * 3,
+    }
 
 
 def test_recovers_everything_from_three_times_off(experiment):
@@ -82,7 +89,7 @@ def test_recovers_everything_from_three_times_off(experiment):
     fit = fit_experiment(log, start=off_start(), channels={"gain": GAIN * 1.5, "lag": LAG * 3}, free=FREE)
     assert fit.converged, fit.message
     assert 0.8 < fit.chi2_dof < 1.2, fit.chi2_dof
-    for name, value in truth().items():
+    for name in truth():
         assert np.all(covered(fit)[name]), (name, fit.values[name], fit.interval95(name))
         # Informative intervals; the extension damping (damping[1..N]) is weakly determined by
         # 1 mm markers, its interval spans a factor of about 14 here.
@@ -101,8 +108,9 @@ def test_intervals_cover_the_truth_in_at_least_16_of_20_seeds(experiment):
     hits = {name: np.zeros(np.size(value), int) for name, value in truth().items()}
     for seed in range(20):
         noise = NOISE * np.random.default_rng(100 + seed).normal(size=clean.shape)
+        # From the truth, stopped once the cost moves by < 1e-5 (about 0.01 in chi^2): 11 iterations, not 17.
         fit = fit_experiment(dataclasses.replace(log, y=clean + noise), start=start, free=FREE, initialize=False,
-                             channels={"gain": GAIN, "lag": LAG})  # fmt: skip
+                             channels={"gain": GAIN, "lag": LAG}, ftol=1e-5)  # fmt: skip
         for name, inside in covered(fit).items():
             hits[name] += inside
     assert min(int(h.min()) for h in hits.values()) >= 16, hits
@@ -116,3 +124,34 @@ def test_bad_requests_say_what_to_give(experiment):
         fit_experiment(log, start=off_start(), free=("kb", "stiffness"))
     with pytest.raises(ValueError, match="has no inputs"):
         fit_experiment(dataclasses.replace(log, u=None, t_u=None), start=off_start())
+
+
+def test_identify_command_fits_an_experiment_job(experiment, tmp_path, capsys):
+    """`jaxsoft identify --config JOB` on an experiment log: the fit, strict JSON outputs
+    readable by `load_params`, the open-loop prediction at the noise level."""
+    import json
+
+    from jaxsoft import cli
+    from jaxsoft.identify.report import load_params
+
+    log, _ = experiment
+    job = tmp_path / "job.toml"
+    job.write_text(
+        f'logs = ["{log.source}"]\nfree = ["kb", "ke", "rest_length", "damping", "gain", "lag"]\n'
+        "[init]\nkb = [3.0, 1.8]\nke = [700.0, 500.0]\ndamping = [9.0, 9.0, 0.15, 0.09]\n"
+        "[channels]\ngain = [1.3, 1.3]\nlag = [0.09, 0.06]\n"
+    )
+    out = tmp_path / "out"
+    assert cli.main(["identify", "--config", str(job), "--out", str(out), "--quiet"]) == 0
+    assert "gain[2]" in capsys.readouterr().out
+    params = json.loads((out / "params.json").read_text())
+    np.testing.assert_allclose(params["channels"]["gain"], GAIN, rtol=0.03)
+    _, fitted = load_params(out / "params.json")
+    np.testing.assert_allclose(np.asarray(fitted.kb), TRUE.kb, rtol=0.03)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert np.all(np.asarray(metrics["open_loop"]["rmse_over_noise"]) < 1.5), metrics["open_loop"]
+    assert (out / "open_loop_markers.png").stat().st_size > 10_000
+    joint_only = tmp_path / "joint.toml"
+    joint_only.write_text(f'logs = ["{DATA / "synthetic_pcc.csv"}"]\nfree = ["kb", "gain"]\n')
+    assert cli.main(["identify", "--config", str(joint_only), "--out", str(tmp_path / "j"), "--quiet"]) == 2
+    assert "experiment logs (markers) only" in capsys.readouterr().err

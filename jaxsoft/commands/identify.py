@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from jaxsoft.commands._common import common_arguments, sidecar_argument, sidecars_for
+from jaxsoft.commands.identify_experiment import is_experiment, run_experiment
 from jaxsoft.config import FIELDS, NON_NEGATIVE, POSITIVE, field_spec
+from jaxsoft.identify.observation_unknowns import CALIBRATION_FIELDS, CHANNEL_FIELDS
 from jaxsoft.identify.parameterization import FITTABLE
 from jaxsoft.identify.selection import MODELS as DAMPING_MODELS
 from jaxsoft.outputs import check_output_folder
@@ -109,14 +111,28 @@ SCHEMA = Table(
                          default=[]),
         "validate": LogFiles("logs predicted open loop, not fitted", default=[]),
         "model": Choice("model fitted (--model)", choices=("PCC", "Paper2007"), default="PCC"),
-        "free": Names("fitted Params fields, all entries of each (--free)", choices=FITTABLE,
-                      what="Params fields", default=DEFAULT_FREE),
+        "free": Names("fitted Params fields, all entries of each (--free); for experiment logs also the "
+                      "input channels' gain, offset, lag and the tracker's base, angle, delay",
+                      choices=FITTABLE + CHANNEL_FIELDS + CALIBRATION_FIELDS, what="fields", default=DEFAULT_FREE),
         "fixed": _fields_table("known values (default: sidecar section_mass_kg, gravity_m_s2), SI units"),
         "init": _fields_table("start here instead of the equation-error estimate, SI units"),
         "bounds": _pairs_table("name = [low, high] on free fields, SI units", NON_NEGATIVE, POSITIVE,
                                ("low", "high"), (_low_below_high,)),
         "priors": _pairs_table("name = [mean, std]: a Gaussian prior on a free field's physical value",
                                Number(), POSITIVE, ("mean", "std"), ()),
+        "channels": Table(
+            "experiment logs: start values of the input channels, one entry per input u1..uK (default: the "
+            "sidecar's gain, offset, lag_s)",
+            keys={"gain": Vector("effective input per raw unit", range=POSITIVE),
+                  "offset": Vector("added to the effective input", "N or Pa"),
+                  "lag": Vector("first-order lag time constant", "s", range=NON_NEGATIVE)},
+        ),
+        "calibration": Table(
+            "experiment logs: start values of the tracker calibration (default: identity)",
+            keys={"base": Vector("the arm's base in tracker coordinates", "m", size=2, scalar=False),
+                  "angle": Number("the arm frame's rotation in the tracker frame", "rad"),
+                  "delay": Number("observations lag the inputs by this much", "s")},
+        ),
         "fit": Table(
             "keyword arguments of jaxsoft.identify.fit (absent: fit's defaults)",
             keys={
@@ -264,7 +280,18 @@ def run(args) -> int:
     if not paths:
         raise ValueError("no log given (pass LOG files or a --config job file with logs = [...])")
     progress(f"loading {len(paths) + len(job['validate'])} log(s)")
-    logs = load_logs(paths, sidecars=sidecars_for(args.logs, args.sidecar) + job["log_sidecars"])
+    sidecars = sidecars_for(args.logs, args.sidecar) + job["log_sidecars"]
+    if is_experiment(paths[0], sidecars[0]):
+        where = args.config or "command line"
+        return run_experiment(
+            args, job, paths, sidecars, lambda n: check(job["raw"], SCHEMA, where, {"N": n})
+        )
+    logs = load_logs(paths, sidecars=sidecars)
+    extra = [name for name in job["free"] if name not in FITTABLE]
+    if extra:
+        raise ValueError(
+            f"free {extra}: channels and calibration are fitted from experiment logs (markers) only"
+        )
     validate = load_logs(job["validate"], sidecars=job["validate_sidecars"]) if job["validate"] else []
     job = check_job_shapes(job, logs, args.config or "command line")
     rest_length = job["init"].get("rest_length", job["fixed"].get("rest_length"))

@@ -32,7 +32,8 @@ PRODUCTS = ("rayleigh", "loss_time")  # multiply mass or stiffness: regressed at
 class InitialEstimate:
     """The equation-error start: `params` (`base` with the free fields estimated where
     positive and determined), `rank` and `n_unknowns` of the regressor, its `condition`
-    number, the `rows` (samples) used, and `warnings`."""
+    number, the `rows` (samples) used, `warnings`, `gains` `(K,)` (with `inputs`), and `misfit` (RMS of the
+    equations' residual, each joint's equation scaled to unit RMS right-hand side)."""
 
     params: Params
     rank: int
@@ -40,6 +41,8 @@ class InitialEstimate:
     condition: float
     rows: int
     warnings: list
+    gains: np.ndarray | None = None
+    misfit: float = float("nan")
 
     def summary(self):
         """JSON-ready dict of the diagnostics (without the estimate)."""
@@ -54,7 +57,9 @@ def _regressors(model, base, q, qd, qdd):
     n = model.n_sections
 
     def equations(lin, rest, q_, qd_, qdd_):
-        fields = {name: x.reshape(field_shape(name, n)) for name, x in zip(LINEAR, jnp.split(lin, _offsets(n)))}
+        fields = {
+            name: x.reshape(field_shape(name, n)) for name, x in zip(LINEAR, jnp.split(lin, _offsets(n)))
+        }
         M, N = model.dynamics_terms(base.replace(rest_length=rest, **fields), q_, qd_)
         return M @ qdd_ + N
 
@@ -78,16 +83,19 @@ def _offsets(n):
     return np.cumsum([field_size(name, n) for name in LINEAR[:-1]])
 
 
-def initialize(model, logs, free, base, window_s=0.05):
+def initialize(model, logs, free, base, window_s=0.05, inputs=None, gains=None):
     """Equation-error estimate of the free fields.
 
     **Arguments:** `model`; `logs`: list of `Log`; `free`: a `FreeSet`; `base`: `Params`
-    holding the fixed values (and fallbacks). **Returns:** an `InitialEstimate`.
+    holding the fixed values (and fallbacks); `inputs`: optional, per log `(T, 2N, K)` the
+    generalized forces of each input channel at unit gain (the log's `tau` is then the
+    rest), whose gains `(K,)` are estimated too (`gains`: their fallbacks, default 1).
+    **Returns:** an `InitialEstimate`.
     """
     n = model.n_sections
     free_names = set(free.names)
     linear_base = base.replace(**{name: 0.0 for name in PRODUCTS if name in free_names})
-    blocks_y, blocks_1, blocks_c = [], [], []
+    blocks_y, blocks_1, blocks_c, blocks_u = [], [], [], []
     for log in logs:
         q, qd, qdd = smoothed_states(log.q, log.dt, window_s)
         if log.qd is not None:
@@ -99,6 +107,8 @@ def initialize(model, logs, free, base, window_s=0.05):
         rows = rows[:: max(1, math.ceil(rows.size / MAX_ROWS))]
         phi1, phic = _regressors(model, linear_base, *(jnp.asarray(x[rows]) for x in (q, qd, qdd)))
         blocks_y.append(log.tau[rows])
+        if inputs is not None:
+            blocks_u.append(-np.asarray(inputs[len(blocks_u)])[rows])
         blocks_1.append(np.asarray(phi1))
         blocks_c.append(np.asarray(phic))
     y = np.concatenate(blocks_y)  # (S, 2N)
@@ -106,9 +116,15 @@ def initialize(model, logs, free, base, window_s=0.05):
     phic = np.concatenate(blocks_c)  # (S, 2N, N)
     groups = dict(zip(LINEAR, np.split(phi1, _offsets(n), axis=-1)))
     known = {
-        name: np.asarray(getattr(base, name), dtype=float).reshape(-1) for name in groups | {"rest_length": None}
+        name: np.asarray(getattr(base, name), dtype=float).reshape(-1)
+        for name in groups | {"rest_length": None}
     }
     columns, labels, rhs = [], [], y.copy()
+    if inputs is not None:
+        channels = np.concatenate(blocks_u)  # (S, 2N, K): the input side, moved to the left
+        columns += [channels[..., k] for k in range(channels.shape[-1])]
+        labels += [("gain", k) for k in range(channels.shape[-1])]
+        known["gain"] = np.ones(channels.shape[-1]) if gains is None else np.asarray(gains, float).copy()
     for name in ("mass", "kb", "damping", "rayleigh", "loss_time"):
         for i in range(field_size(name, n)):
             if name in free_names:
@@ -150,6 +166,7 @@ def initialize(model, logs, free, base, window_s=0.05):
             )
     inv_s = np.where(s > tol, 1.0 / np.where(s > tol, s, 1.0), 0.0)
     solution = (Vt.T @ (inv_s * (U.T @ b))) / col_scale
+    misfit = float(np.sqrt(np.mean((A @ solution - b) ** 2)))
     values = {name: known[name].copy() for name in known}
     c = np.full(n, np.nan)
     for (name, i), value in zip(labels, solution):
@@ -162,7 +179,7 @@ def initialize(model, logs, free, base, window_s=0.05):
     if "loss_time" in free_names:  # regressed as loss_time * (starting stiffness)
         start = np.concatenate([known["ke"], known["kb"]])
         values["loss_time"] = values["loss_time"] * start / np.concatenate([values["ke"], values["kb"]])
-    for name in free.names:
+    for name in free.names + (("gain",) if inputs is not None else ()):
         bad = ~(np.isfinite(values[name]) & (values[name] > 0))
         if np.any(bad):
             warnings.append(
@@ -177,4 +194,6 @@ def initialize(model, logs, free, base, window_s=0.05):
         condition=float(s[0] / s[-1]) if s[-1] > 0 else float("inf"),
         rows=int(y.shape[0]),
         warnings=warnings,
+        gains=values.get("gain"),
+        misfit=misfit,
     )

@@ -43,6 +43,8 @@ from jaxsoft.params import Params
 DEFAULT_FREE = ("kb", "ke", "rest_length", "damping", "gain", "lag")
 # Start of a free lag whose given (or sidecar) value is 0, s.
 LAG_START_S = 0.01
+# Factors on the start lag tried by the equation-error start (the one that fits best is kept).
+LAG_GRID = tuple(np.geomspace(0.1, 10.0, 9))
 
 
 @jax.tree_util.register_dataclass
@@ -185,7 +187,8 @@ def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd
     sd_theta = np.sqrt(np.maximum(np.diag(stats.covariance_log), 0.0))
     sd_theta = np.where(np.isfinite(stats.std_error), sd_theta, np.inf)
     value = np.where(linear, theta, np.exp(np.where(linear, 0.0, theta)))
-    std = np.where(linear, sd_theta, value * sd_theta)
+    with np.errstate(invalid="ignore"):  # an entry at 0 with an unbounded interval
+        std = np.where(linear, sd_theta, value * sd_theta)
     params, channels, calibration = free.unpack(
         jnp.asarray(theta), problem.params, problem.channels, problem.calibration
     )
@@ -304,9 +307,26 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
         from jaxsoft.identify.equation_error import initialize as equation_error
         from jaxsoft.identify.parameterization import FreeSet
 
-        estimate = equation_error(model, [joint_log(log, inversion, run, channels)], FreeSet(fields, model.n_sections),
-                                  params, window_s)  # fmt: skip
+        with_gains = "gain" in free
+        lags = LAG_GRID if "lag" in free else (1.0,)
+        candidates = []
+        for factor in lags:  # the lag is not linear: the equation error at a few lags, the best kept
+            trial = dataclasses.replace(channels, lag=channels.lag * factor)
+            joints, per_channel = joint_log(log, inversion, run, trial)
+            if not with_gains:  # the inputs at the given gains are known forces
+                joints = dataclasses.replace(
+                    joints, tau=joints.tau + np.asarray(per_channel) @ np.asarray(trial.gain)
+                )
+            estimate = equation_error(
+                model, [joints], FreeSet(fields, model.n_sections), params, window_s,
+                inputs=[per_channel] if with_gains else None, gains=trial.gain,
+            )  # fmt: skip
+            candidates.append((estimate.misfit, factor, estimate))
+        _, factor, estimate = min(candidates, key=lambda c: c[0])
+        channels = dataclasses.replace(channels, lag=channels.lag * factor)
         params, warnings = estimate.params, list(estimate.warnings)
+        if with_gains:
+            channels = dataclasses.replace(channels, gain=jnp.asarray(estimate.gains))
     segments = cut_segments(run, segment_s, float(calibration.delay))
     states = initial_states(inversion.q, run.t_obs, segments, float(run.dt_u), window_s)
     if n_sub is None:
@@ -317,3 +337,21 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     theta = problem.free.pack(params, channels, calibration)
     fit = solve(problem, theta, states, n_sub=n_sub, max_iter=max_iter, ftol=ftol, callback=callback)
     return dataclasses.replace(fit, warnings=warnings + fit.warnings, start=params)
+
+
+def open_loop_observations(fit, log, model=None, noise_std=None):
+    """The open-loop prediction of the whole experiment `log` by `fit`: one rollout from the
+    first segment's fitted state through all of the log's inputs. **Returns:** `(observed
+    (F, K), status, noise std (K,))` (noise: `noise_std`, else the sidecar's, else 1)."""
+    from jaxsoft.experiment import actuators_from_meta
+    from jaxsoft.identify.observation_error import observed
+    from jaxsoft.models.pcc import PCC
+
+    model = PCC(log.n_sections) if model is None else model
+    actuators, _ = actuators_from_meta(log.meta, log.n_sections, log.source)
+    run = ObservedRun.of(log, actuators, noise_std)
+    y, status = observed(
+        model, fit.params, fit.channels, fit.calibration, jnp.asarray(fit.states[0]), run, fit.n_sub
+    )
+    noise = np.where(np.asarray(run.weight).max(axis=0) > 0, 1.0 / np.asarray(run.weight).max(axis=0), 1.0)
+    return np.asarray(y), status, noise

@@ -71,13 +71,8 @@ def initial_states(q_frames, t_frames, segments, dt_u, window_s=0.05):
     """Segment start states `(S, 4N)`: the per-frame joints `q_frames` `(F, 2N)` at times
     `t_frames` `(F,)` s (NaN frames bridged), Savitzky-Golay smoothed and differentiated at
     their mean frame step, interpolated to each segment's first input sample."""
-    q = np.asarray(q_frames, float).copy()
     t = np.asarray(t_frames, float)
-    for j in range(q.shape[1]):
-        bad = ~np.isfinite(q[:, j])
-        if bad.all():
-            raise ValueError("fit_experiment: the kinematic inversion gave no finite joint values")
-        q[bad, j] = np.interp(t[bad], t[~bad], q[~bad, j])
+    q = bridged(q_frames, t)
     q_s, qd_s, _ = smoothed_states(q, float(np.mean(np.diff(t))), window_s)
     at = np.asarray(segments.start) * dt_u
     columns = np.concatenate([q_s, qd_s], axis=1)
@@ -85,22 +80,40 @@ def initial_states(q_frames, t_frames, segments, dt_u, window_s=0.05):
 
 
 def joint_log(log, inversion, run, channels):
-    """A joint-space `Log` of the experiment for the equation-error start: the inverted
-    `q` per frame (occluded frames bridged) and `tau = A(q, u)` from the effective inputs
-    (at the start's channels) at the frame times."""
+    """The experiment in joint space, for the equation-error start: `(Log, inputs)`, the
+    `Log` holding the inverted `q` per frame (`bridged`) and as `tau` the channels'
+    offsets through the actuators, `inputs` `(F, 2N, K)` each channel's generalized force
+    at unit gain (its raw input through the lag) at the frame times: `tau + inputs @ gain`
+    is the generalized force."""
     from jaxsoft.io import Log
 
-    n = log.n_sections
-    q = np.asarray(inversion.q, float).copy()
+    n, k = log.n_sections, int(run.u.shape[1])
     t = np.asarray(run.t_obs, float)
+    q = bridged(inversion.q, t)
+    unit = dataclasses.replace(channels, gain=jnp.ones(k), offset=jnp.zeros(k))
+    u = np.asarray(effective_inputs(run.u, run.dt_u, unit))
+    t_u = np.arange(u.shape[0]) * float(run.dt_u)
+    u_t = np.stack([np.interp(t, t_u, u[:, j]) for j in range(k)], axis=1)
+    q = jnp.asarray(q)
+    offsets = jnp.broadcast_to(channels.offset, (t.size, k))
+    per_channel = jnp.stack(
+        [_forces(n, q, jnp.asarray(u_t) * jnp.eye(k)[j][None, :], run.actuators) for j in range(k)], -1
+    )
+    tau = _forces(n, q, offsets, run.actuators)
+    return Log(
+        t=t, q=np.asarray(q), tau=np.asarray(tau), qd=None, meta=log.meta, source=log.source
+    ), per_channel
+
+
+def bridged(q, t):
+    """`q` `(F, C)` at times `t` with its NaN entries (occluded frames) linearly interpolated."""
+    q = np.asarray(q, float).copy()
     for j in range(q.shape[1]):
         bad = ~np.isfinite(q[:, j])
+        if bad.all():
+            raise ValueError("fit_experiment: the kinematic inversion gave no finite joint values")
         q[bad, j] = np.interp(t[bad], t[~bad], q[~bad, j])
-    u = np.asarray(effective_inputs(run.u, run.dt_u, channels))
-    t_u = np.arange(u.shape[0]) * float(run.dt_u)
-    u_t = np.stack([np.interp(t, t_u, u[:, j]) for j in range(u.shape[1])], axis=1)
-    tau = _forces(n, jnp.asarray(q), jnp.asarray(u_t), run.actuators)
-    return Log(t=t, q=q, tau=np.asarray(tau), qd=None, meta=log.meta, source=log.source)
+    return q
 
 
 @functools.partial(jax.jit, static_argnums=0)

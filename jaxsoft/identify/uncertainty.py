@@ -114,14 +114,15 @@ def _summarize(theta, H, cost, n_residuals, labels):
             f"{labels[i]} is poorly determined: its 95 % interval spans a factor {np.exp(min(2 * Z95 * std_log[i], 700.0)):.3g}"
         )
     value = np.exp(theta)
-    with np.errstate(over="ignore"):  # an undetermined entry's upper limit is inf
+    with np.errstate(over="ignore", invalid="ignore"):  # an undetermined entry: inf (0 * inf at 0)
         high = np.exp(theta + Z95 * std_log)
+        std_error = value * std_log
     return Uncertainty(
         residual_variance=float(variance),
         dof=int(dof),
         covariance_log=covariance_log,
         value=value,
-        std_error=value * std_log,
+        std_error=std_error,
         ci95_low=np.exp(theta - Z95 * std_log),
         ci95_high=high,
         correlation=correlation,
