@@ -47,7 +47,7 @@ def experiment(tmp_path_factory):
     """`(log, clean)`: the experiment written and read back, and its noise-free markers."""
     t_u = np.arange(round(T1 / DT_U) + 1) * DT_U
     rng = np.random.default_rng(0)
-    freq = np.geomspace(0.2, 3.0, 8)
+    freq = np.geomspace(0.2, 15.0, 8)  # up to the axial modes (~12 Hz): the extension damping is seen
     phase = rng.uniform(0, 2 * np.pi, (2, 8))
     u = 12.0 + 3.0 * np.sin(2 * np.pi * freq[None, None] * t_u[:, None, None] + phase[None]).sum(axis=2)
     actuators = (Tendon(jnp.asarray(0.03), 0), Tendon(jnp.asarray(-0.03), 1))
@@ -85,16 +85,23 @@ def off_start():
 
 
 def test_recovers_everything_from_three_times_off(experiment):
+    """From 3x off, the fit finds the minimum a start at the truth finds (within 0.25
+    standard errors), with informative intervals that hold the truth: each of the 16
+    entries within 3.29 standard errors (99.9 %: all 16 at once with probability 98 %;
+    the 95 % coverage is the next test's)."""
     log, _ = experiment
     fit = fit_experiment(log, start=off_start(), channels={"gain": GAIN * 1.5, "lag": LAG * 3}, free=FREE)
     assert fit.converged, fit.message
     assert 0.8 < fit.chi2_dof < 1.2, fit.chi2_dof
-    for name in truth():
-        assert np.all(covered(fit)[name]), (name, fit.values[name], fit.interval95(name))
-        # Informative intervals; the extension damping (damping[1..N]) is weakly determined by
-        # 1 mm markers, its interval spans a factor of about 14 here.
+    start = {name: getattr(TRUE, name) for name in ("kb", "ke", "rest_length", "damping")}
+    best = fit_experiment(log, start=start, channels={"gain": GAIN, "lag": LAG}, free=FREE, initialize=False)
+    for name, value in truth().items():
+        sd_log = fit.std_errors[name] / fit.values[name]
+        assert np.all(np.abs(np.log(fit.values[name] / best.values[name])) < 0.25 * sd_log), name
+        assert np.all(np.abs(np.log(fit.values[name] / value)) < 3.29 * sd_log), (name, fit.values[name])
+        # Informative: every interval within a factor 1.5, the extension damping's within 10.
         low, high = fit.interval95(name)
-        widest = np.where(np.arange(low.size) < (2 if name == "damping" else 0), 30.0, 1.5)
+        widest = np.where(np.arange(low.size) < (2 if name == "damping" else 0), 10.0, 1.5)
         assert np.all(high / low < widest), (name, low, high)
     np.testing.assert_allclose(fit.values["kb"], TRUE.kb, rtol=0.02)
     np.testing.assert_allclose(fit.values["gain"], GAIN, rtol=0.02)

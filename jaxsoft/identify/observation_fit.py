@@ -43,6 +43,8 @@ from jaxsoft.params import Params
 DEFAULT_FREE = ("kb", "ke", "rest_length", "damping", "gain", "lag")
 # Start of a free lag whose given (or sidecar) value is 0, s.
 LAG_START_S = 0.01
+# Log-fitted entries stay within this factor of their start unless bounds are given.
+DEFAULT_RANGE = 1e4
 # Factors on the start lag tried by the equation-error start (the one that fits best is kept).
 LAG_GRID = tuple(np.geomspace(0.1, 10.0, 9))
 
@@ -115,7 +117,8 @@ class ObservationFit:
     `{name: (n,)}` in SI; `labels` per entry of `theta`; `cost` (sum of squared weighted
     residuals), `chi2_dof`; `iterations`, `converged`, `message`, `seconds`; `states`
     `(S, 4N)` the segment start states; `warnings` (identifiability, bounds); `n_sub`;
-    `linear` the names fitted as they are; `start` the `Params` the solver started from.
+    `linear` the names fitted as they are; `start` the `Params` the solver started from;
+    `at_bound` `{name: (n,) bool}` entries left on a bound (held there: no interval).
     """
 
     params: object
@@ -135,6 +138,7 @@ class ObservationFit:
     n_sub: int
     linear: tuple = ()
     start: object = None
+    at_bound: dict = dataclasses.field(default_factory=dict)
 
     def interval95(self, name):
         """`(low, high)` of the 95 % interval of `name`: `value +- 1.96 sd` for the fields
@@ -152,9 +156,11 @@ class ObservationFit:
         lines = []
         for name in self.values:
             low, high = self.interval95(name)
-            for i, (v, lo, hi) in enumerate(zip(self.values[name], low, high)):
+            held = self.at_bound.get(name, np.zeros(low.size, bool))
+            for i, (v, lo, hi, h) in enumerate(zip(self.values[name], low, high, held)):
                 label = name if self.values[name].size == 1 else f"{name}[{i + 1}]"
-                lines.append(f"{label:>14} = {v:.6g}  (95 %: {lo:.6g} to {hi:.6g})")
+                interval = "at a bound: held there, no interval" if h else f"95 %: {lo:.6g} to {hi:.6g}"
+                lines.append(f"{label:>14} = {v:.6g}  ({interval})")
         return "\n".join(lines)
 
 
@@ -181,11 +187,14 @@ def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd
     H, _, cost = assemble(problem, at, theta)
     free = problem.free
     seen = int(np.count_nonzero(np.asarray(problem.segments.weight)))
-    stats = summarize(theta, H, cost, seen, free.labels())
+    at_bound = (theta <= np.asarray(problem.lower) + 1e-9) | (theta >= np.asarray(problem.upper) - 1e-9)
+    stats = summarize(theta, H, cost, seen, free.labels(), at_bound)
     linear = free.linear()
     # `summarize` reads theta as logarithms; the linear entries are their values.
     sd_theta = np.sqrt(np.maximum(np.diag(stats.covariance_log), 0.0))
-    sd_theta = np.where(np.isfinite(stats.std_error), sd_theta, np.inf)
+    sd_theta = np.where(
+        np.isnan(stats.std_error), np.nan, np.where(np.isinf(stats.std_error), np.inf, sd_theta)
+    )
     value = np.where(linear, theta, np.exp(np.where(linear, 0.0, theta)))
     with np.errstate(invalid="ignore"):  # an entry at 0 with an unbounded interval
         std = np.where(linear, sd_theta, value * sd_theta)
@@ -200,15 +209,21 @@ def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd
         iterations=solution.iterations, converged=solution.converged, message=solution.message,
         seconds=solution.seconds, states=np.asarray(solution.variables.states), warnings=stats.warnings,
         n_sub=int(n_sub), linear=tuple(name for name in free.names if name in LINEAR_FIELDS),
+        at_bound={name: at_bound[part] for name, part in free.slices().items()},
     )  # fmt: skip
 
 
 def make_observation_problem(model, params, channels, calibration, run, segments, free, free_states=True,
                              bounds=None):  # fmt: skip
-    """The `ObservationProblem`; `bounds` `{name: (low, high)}` in SI (either may be None)."""
+    """The `ObservationProblem`; `bounds` `{name: (low, high)}` in SI (either may be None).
+    Log-fitted entries without bounds stay within `DEFAULT_RANGE` of their start either way:
+    an entry the data push toward 0 (a damping they do not see) stops at the bound, reported
+    "at a bound", instead of creeping toward 0 for ever."""
     free = ObservationFree(tuple(free), model.n_sections, int(run.u.shape[1]))
-    lower, upper = np.full(free.size, -np.inf), np.full(free.size, np.inf)
     linear = free.linear()
+    start = free.pack(params, channels, calibration)
+    reach = np.where(linear, np.inf, np.log(DEFAULT_RANGE))
+    lower, upper = start - reach, start + reach
     for name, (lo, hi) in (bounds or {}).items():
         if name not in free.names:
             raise ValueError(f"fit_experiment: bounds given for {name!r}, which is not free ({free.names})")
