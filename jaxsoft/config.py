@@ -145,3 +145,54 @@ def params_from_table(table, n_sections, file_values=None):
         return Params(**fields)
     except ValueError as error:
         raise ConfigError(f"[params]: {error}") from None
+
+
+def _same_lengths(values, where, names):
+    lengths = {name: len(values[name]) for name in names if name in values}
+    if len(set(lengths.values())) > 1:
+        raise ConfigError(f"{where}: {', '.join(lengths)} need one value each per tone, got {lengths}")
+
+
+def signal_variants(unit):
+    """The `jaxsoft.control` signals a config names by `type` (sinusoid, step, multisine,
+    chirp), as `{type: Table}` with values in `unit`: the joint signals of `jaxsoft simulate`'s
+    `[inputs]` and the raw-input programs of its `[[experiment.inputs]]`."""
+    lengths = (lambda v, where, ctx: _same_lengths(v, where, ("amplitudes", "frequencies", "phases")),)
+    return {
+        "sinusoid": Table(keys={
+            "amplitude": Number("amplitude", unit, required=True),
+            "period": Number("period", "s", low=0, open_low=True, required=True),
+            "phase": Number("phase", "rad", default=0.0),
+            "offset": Number("offset", unit, default=0.0),
+        }),
+        "step": Table(keys={
+            "amplitude": Number("step height", unit, required=True),
+            "t_step": Number("time of the step", "s", default=0.0),
+            "offset": Number("value before the step", unit, default=0.0),
+        }),
+        "multisine": Table(
+            keys={
+                "amplitudes": Vector("amplitude per tone", unit, scalar=False, required=True),
+                "frequencies": Vector("frequency per tone", "Hz", scalar=False, range=Number(low=0), required=True),
+                "phases": Vector("phase per tone (default 0)", "rad", scalar=False),
+            },
+            checks=lengths,
+        ),
+        "chirp": Table(keys={
+            "amplitude": Number("amplitude", unit, required=True),
+            "f0": Number("start frequency", "Hz", low=0, required=True),
+            "f1": Number("end frequency", "Hz", low=0, required=True),
+            "duration": Number("sweep duration", "s", low=0, open_low=True, required=True),
+            "t_start": Number("start of the sweep", "s", default=0.0),
+        }),
+    }  # fmt: skip
+
+
+def signal_from_table(spec, skip=()):
+    """The scalar `jaxsoft.control` signal a checked `signal_variants` table describes
+    (its `type` and keys, less those in `skip`)."""
+    from jaxsoft import control
+
+    args = {k: v for k, v in spec.items() if k != "type" and k not in skip}
+    args = {k: v.tolist() if hasattr(v, "tolist") else v for k, v in args.items()}
+    return getattr(control, spec["type"])(**args)
