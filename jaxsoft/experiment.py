@@ -83,11 +83,18 @@ class ExperimentLog:
     @property
     def noise_std(self):
         """`(K,)` observation noise (m, rad) from the sidecar, or None."""
-        position = self.meta.get("marker_noise_m")
-        if position is None:
-            return None
-        angle = self.meta.get("angle_noise_rad", position)
-        return np.array([angle if name.endswith("_theta") else position for name in self.names], float)
+        return observation_noise(self.meta, self.names)
+
+
+def observation_noise(meta, names):
+    """`(K,)` noise std per observed column `names` from a sidecar's `marker_noise_m` and
+    `angle_noise_rad` (default: the marker noise) for `_theta` columns; None without
+    `marker_noise_m`."""
+    position = meta.get("marker_noise_m")
+    if position is None:
+        return None
+    angle = meta.get("angle_noise_rad", position)
+    return np.array([angle if name.endswith("_theta") else position for name in names], float)
 
 
 def load_experiment(path, sidecar=None):

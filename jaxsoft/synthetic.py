@@ -11,6 +11,8 @@ sample, and observed every `obs_dt` s (the states between steps by Hermite inter
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -61,9 +63,29 @@ def observe_rollout(
             f"observe_rollout: the rollout failed at t = {float(traj.status.time):.4g} s "
             f"(status {int(traj.status.code)}): check the inputs' size and n_sub"
         )
+    return observe_states(
+        model, traj.q, traj.qd, h, sensors, obs_dt=obs_dt, t1=t1, noise_std=noise_std, seed=seed,
+        calibration=calibration,
+    )  # fmt: skip
+
+
+def observe_states(model, q, qd, h, sensors, *, obs_dt, t1, noise_std=0.0, seed=0, calibration=None):
+    """What a tracker records of states `q`, `qd` `(L, 2N)` saved every `h` s from 0 (a
+    rollout's): the sensors every `obs_dt` s over `[0, t1]`, the states between samples by
+    Hermite interpolation after the calibration's delay, plus Gaussian noise `noise_std`
+    (scalar or `(K_obs,)`, m and rad) drawn from `numpy.random.default_rng(seed)`.
+
+    **Returns:** `(t_obs (F,), y (F, K_obs) noisy, q_obs (F, 2N) true)`.
+    """
     t_obs = np.arange(int(np.floor(t1 / obs_dt + 1e-9)) + 1) * obs_dt
     delay = 0.0 if calibration is None else calibration.delay
-    q_obs = states_at(jnp.asarray(t_obs) - delay, 0.0, h, traj.q, traj.qd)
-    clean = jax.vmap(lambda q: observe(model, q, sensors, calibration))(q_obs)
+    q_obs, clean = _observed(model, sensors, calibration, jnp.asarray(t_obs) - delay, h, q, qd)
     noise = np.random.default_rng(seed).normal(size=clean.shape) * np.broadcast_to(noise_std, clean.shape[1:])
     return t_obs, np.asarray(clean) + noise, np.asarray(q_obs)
+
+
+@functools.partial(jax.jit, static_argnames="model")
+def _observed(model, sensors, calibration, t, h, q, qd):
+    """`(q_obs, clean)` at times `t`: one compiled program (not one per operation)."""
+    q_obs = states_at(t, 0.0, h, q, qd)
+    return q_obs, jax.vmap(lambda q: observe(model, q, sensors, calibration))(q_obs)
