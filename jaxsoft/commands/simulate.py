@@ -4,7 +4,9 @@ written as a log (CSV + JSON sidecar, the format `jaxsoft identify` reads) and P
 The config layout is `SCHEMA` (printed by `jaxsoft simulate --help-config`; see
 `examples/*.toml`): optional `params_file` (Params fields from `jaxsoft identify`),
 `[model]`, `[params]` (override the params_file), `[initial]`, `[inputs]` (none, signals,
-table, computed_torque) and `[run]`. Relative paths are relative to the config file.
+table, computed_torque), `[run]` and optional `[experiment]` (`jaxsoft.planning`: also write
+an experiment log of markers, a pose and raw actuator inputs, and its true parameters).
+Relative paths are relative to the config file.
 """
 
 from __future__ import annotations
@@ -23,9 +25,12 @@ from jaxsoft.config import (
     n_sections_of,
     params_from_table,
     q0_lengths_positive,
+    signal_from_table,
+    signal_variants,
     whole_steps,
 )
 from jaxsoft.outputs import check_output_folder
+from jaxsoft.planning import EXPERIMENT, plan_from_table, simulate_plan, write_plan
 from jaxsoft.schema import Choice, ConfigError, Each, Number, Table, Tagged, Text, Vector, check, read_toml
 
 LOG_NAME = "trajectory.csv"
@@ -35,44 +40,10 @@ _SIGNALS = Tagged(
     "one input signal on one joint (jaxsoft.control); signals on one joint add up",
     tag="type",
     variants={
-        "sinusoid": Table(keys={
-            "joint": _JOINT,
-            "amplitude": Number("amplitude", "N or N m^2", required=True),
-            "period": Number("period", "s", low=0, open_low=True, required=True),
-            "phase": Number("phase", "rad", default=0.0),
-            "offset": Number("offset", "N or N m^2", default=0.0),
-        }),
-        "step": Table(keys={
-            "joint": _JOINT,
-            "amplitude": Number("step height", "N or N m^2", required=True),
-            "t_step": Number("time of the step", "s", default=0.0),
-            "offset": Number("value before the step", "N or N m^2", default=0.0),
-        }),
-        "multisine": Table(
-            keys={
-                "joint": _JOINT,
-                "amplitudes": Vector("amplitude per tone", "N or N m^2", scalar=False, required=True),
-                "frequencies": Vector("frequency per tone", "Hz", scalar=False, range=Number(low=0), required=True),
-                "phases": Vector("phase per tone (default 0)", "rad", scalar=False),
-            },
-            checks=(lambda v, where, ctx: _same_lengths(v, where, ("amplitudes", "frequencies", "phases")),),
-        ),
-        "chirp": Table(keys={
-            "joint": _JOINT,
-            "amplitude": Number("amplitude", "N or N m^2", required=True),
-            "f0": Number("start frequency", "Hz", low=0, required=True),
-            "f1": Number("end frequency", "Hz", low=0, required=True),
-            "duration": Number("sweep duration", "s", low=0, open_low=True, required=True),
-            "t_start": Number("start of the sweep", "s", default=0.0),
-        }),
+        name: Table(keys={"joint": _JOINT} | table.keys, checks=table.checks)
+        for name, table in signal_variants("N or N m^2").items()
     },
-)  # fmt: skip
-
-
-def _same_lengths(values, where, names):
-    lengths = {name: len(values[name]) for name in names if name in values}
-    if len(set(lengths.values())) > 1:
-        raise ConfigError(f"{where}: {', '.join(lengths)} need one value each per tone, got {lengths}")
+)
 
 
 def _target_or_desired(values, where, ctx):
@@ -140,6 +111,7 @@ SCHEMA = Table(
             },
             checks=(whole_steps,),
         ),
+        "experiment": EXPERIMENT,
     },
 )  # fmt: skip
 
@@ -184,12 +156,10 @@ def read_params_file(path):
 def _signals(specs, n_sections):
     from jaxsoft import control
 
-    parts = []
-    for spec in specs:
-        args = {k: v for k, v in spec.items() if k not in ("type", "joint")}
-        args = {k: v.tolist() if hasattr(v, "tolist") else v for k, v in args.items()}
-        signal = getattr(control, spec["type"])(**args)
-        parts.append(control.on_joint(signal, spec["joint"], 2 * n_sections))
+    parts = [
+        control.on_joint(signal_from_table(spec, skip=("joint",)), spec["joint"], 2 * n_sections)
+        for spec in specs
+    ]
     return control.add(*parts)
 
 
@@ -248,7 +218,7 @@ def _inputs(table, base, model, params):
 def load_config(path):
     """Parse and validate a simulate config (`SCHEMA`) before any work: a dict with `model`,
     `params`, `q0`, `qd0`, `inputs`, `desired` (or None), `run` (`dt`, `t1`, `save_every`,
-    `solver`) and `dtype`. Problems raise `ConfigError` naming the file, table and key."""
+    `solver`), `dtype` and `experiment` (a `jaxsoft.planning.ExperimentPlan`, or None). Problems raise `ConfigError` naming the file, table and key."""
     import jax
     import numpy as np
 
@@ -270,9 +240,18 @@ def load_config(path):
     initial = config["initial"]
     q0 = initial.get("q0", np.concatenate([np.asarray(params.rest_length), np.zeros(n_sections)]))
     inputs, desired = _inputs(config["inputs"], path.parent, model, params)
+    experiment = None
+    if "experiment" in config:
+        if config["experiment"].get("inputs") and config["inputs"]["kind"] != "none":
+            raise ConfigError(
+                f"{path}: [inputs] kind = {config['inputs']['kind']!r} and [[experiment.inputs]] both drive the "
+                "arm: give generalized forces ([inputs]) or actuators ([[experiment.inputs]]), not both"
+            )
+        experiment = plan_from_table(config["experiment"], model, params, path, dt=run["dt"], t1=run["t1"])
     return {
         "model": model, "model_kind": config["model"]["kind"], "params": params, "q0": q0.astype(dtype),
         "qd0": initial["qd0"].astype(dtype), "inputs": inputs, "desired": desired, "run": run, "dtype": dtype,
+        "experiment": experiment,
     }  # fmt: skip
 
 
@@ -301,14 +280,20 @@ def run(args) -> int:
     model, params, runargs = spec["model"], spec["params"], spec["run"]
     outputs = [LOG_NAME, io.sidecar_path(LOG_NAME).name]
     outputs += [f"{name}.png" for name in plot.plot_names(spec["desired"] is not None)]
-    check_output_folder(out, outputs, force=args.force)
+    plan = spec["experiment"]
+    check_output_folder(out, outputs + (plan.outputs if plan else []), force=args.force)
 
     n_steps = round(runargs["t1"] / runargs["dt"])
     args.progress(f"simulate: {n_steps} {runargs['solver']} steps of {runargs['dt']:g} s (compiling first)")
     progress = None if args.quiet else _progress(sys.stderr, runargs["t1"])
-    traj = simulate_in_chunks(
-        model, params, spec["q0"], spec["qd0"], spec["inputs"], **runargs, progress=progress
-    )
+    if plan is None:
+        traj = simulate_in_chunks(
+            model, params, spec["q0"], spec["qd0"], spec["inputs"], **runargs, progress=progress
+        )
+    else:
+        traj, t_obs, y_obs = simulate_plan(
+            model, params, plan, spec["q0"], spec["qd0"], **runargs, inputs=spec["inputs"], progress=progress
+        )
     status = {
         "code": int(traj.status.code), "step": int(traj.status.step),
         "time_s": None if traj.ok else float(traj.status.time), "message": traj.message(),
@@ -324,6 +309,11 @@ def run(args) -> int:
     errors = None if spec["desired"] is None else tracking_error(spec["desired"], traj)[0]
     plot.write_simulation_plots(out, model, traj, errors=errors, force=args.force)
     print(f"simulate: wrote {out / LOG_NAME} (+ .json) and {len(outputs) - 2} plots in {out}")
+    if plan is not None and traj.ok:
+        write_plan(out, plan, t_obs, y_obs, params, force=args.force)
+        print(f"simulate: wrote the experiment log {out / plan.outputs[0]} ({', '.join(plan.outputs[1:])})")
+    elif plan is not None:
+        print(f"simulate: experiment log {plan.outputs[0]} not written: the rollout failed", file=sys.stderr)
     if traj.ok:
         return 0
     hint = dt_hint(model, params, spec["q0"], runargs["dt"], int(traj.status.code) == NONFINITE)
