@@ -60,6 +60,7 @@ from jaxsoft.synthetic import observe_states
 
 _SECTION = Number("section, counted from the base", low=1, integer=True)
 _CHANNEL_KEYS = ("gain", "offset", "lag_s")
+MAX_INPUT_SAMPLES = 10**8  # 0.8 GB per channel: a t1 or a rate typed wrong
 
 
 def _on_arm(where, key, sections, ctx):
@@ -347,7 +348,12 @@ def _raw_inputs(table, inputs, base, where, dt, t1):
         t_u, u, what = t_u[keep], u[keep], f"{where} inputs_file: its step"
     else:
         step = 1.0 / table["input_rate_hz"]
-        t_u = np.arange(int(np.floor(t1 / step + 1e-9)) + 1) * step
+        count = int(np.floor(t1 / step + 1e-9)) + 1
+        if count > MAX_INPUT_SAMPLES:
+            raise ConfigError(
+                f"{where} input_rate_hz: {count} samples in t1 = {t1:g} s (at most {MAX_INPUT_SAMPLES:g})"
+            )
+        t_u = np.arange(count) * step
         signals = [control.add(*(signal_from_table(s) for s in entry["signals"])) for entry in inputs]
         u = np.stack(
             [np.asarray(jax.jit(jax.vmap(signal))(jnp.asarray(t_u)), float) for signal in signals], axis=1

@@ -148,8 +148,45 @@ def load_identify(path):
     return check_job_shapes(job, [log], path)
 
 
+# A simulate job with an [experiment] (jaxsoft.planning): markers, a pose, a tendon and a chamber.
+EXPERIMENT = {key: value for key, value in SIMULATE.items() if key != "inputs"} | {
+    "model": {"kind": "pcc", "n_sections": 2},
+    "params": {"mass": 1.0, "kb": 0.2, "ke": 500.0, "rest_length": 0.5, "damping": 1.0},
+    "initial": {"qd0": 0.0},
+    "experiment": {
+        "name": "arm",
+        "description": "a plan",
+        "section_lengths_m": [0.5, 0.5],
+        "observation_rate_hz": 50.0,
+        "marker_noise_m": 1e-3,
+        "angle_noise_rad": 1e-3,
+        "seed": 1,
+        "input_rate_hz": 100.0,
+        "channels_in_sidecar": False,
+        "calibration": {"base_m": [0.0, 0.1], "angle_rad": 0.1, "delay_s": 0.01},
+        "markers": [{"arc_length_m": 0.4, "offset_m": [0.0, 0.01]}, {"section": 2, "fraction": 1.0}],
+        "pose": {"section": 2, "fraction": 0.5, "name": "mid"},
+        "inputs": [
+            {
+                "unit": "N",
+                "actuator": {"kind": "tendon", "offset_m": 0.02, "last_section": 2},
+                "gain": 0.9,
+                "offset": 0.0,
+                "lag_s": 0.02,
+                "min": 0.0,
+                "max": 50.0,
+                "signals": [{"type": "sinusoid", "amplitude": 2.0, "period": 0.1, "offset": 5.0}],
+            },
+            {
+                "unit": "kPa",
+                "actuator": {"kind": "chamber", "offset_m": -0.01, "area_m2": 1e-4, "sections": [1, 2]},
+                "signals": [{"type": "multisine", "amplitudes": [1.0, 2.0], "frequencies": [1.0, 3.0]}],
+            },
+        ],
+    },
+}
 LOADERS = {"simulate": (SIMULATE, load_config), "montecarlo": (MONTECARLO, mc_config.load),
-           "identify": (IDENTIFY, load_identify)}  # fmt: skip
+           "identify": (IDENTIFY, load_identify), "simulate_experiment": (EXPERIMENT, load_config)}  # fmt: skip
 
 
 @pytest.mark.parametrize("command", sorted(LOADERS))
