@@ -69,7 +69,7 @@ actuator = { kind = "tendon", offset_m = 0.02, last_section = 2 }
 gain = 0.9
 lag_s = 0.02
 min = 0.0
-signals = [{ type = "step", amplitude = 5.0, t_step = 0.05 }, { type = "sinusoid", amplitude = 3.0, period = 0.2 }]
+signals = [{ type = "step", amplitude = 5.0, t_step = 0.05 }, { type = "sinusoid", amplitude = 6.0, period = 0.2 }]
 
 [[experiment.inputs]]
 unit = "kPa"
@@ -88,7 +88,7 @@ def write(tmp_path, text, name="job.toml"):
 def reference_inputs():
     """`(t, u)` the job's raw inputs, computed here: N and kPa."""
     t = np.arange(76) * 0.004
-    tension = np.maximum(np.where(t >= 0.05, 5.0, 0.0) + 3.0 * np.sin(2 * np.pi * t / 0.2), 0.0)
+    tension = np.maximum(np.where(t >= 0.05, 5.0, 0.0) + 6.0 * np.sin(2 * np.pi * t / 0.2), 0.0)
     pressure = 20.0 * np.sin(2 * np.pi * 2.0 * t) + 10.0 * np.sin(2 * np.pi * 5.0 * t + 1.0)
     return t, np.stack([tension, pressure], axis=1)
 
@@ -161,7 +161,7 @@ def test_outputs_are_not_overwritten_without_force(tmp_path, capsys):
 def test_inputs_from_a_csv_and_channels_in_the_sidecar(tmp_path):
     """inputs_file gives the raw inputs (its own rate, its units); rows past t1 are left out."""
     t, u = reference_inputs()
-    t, u = np.arange(90) * 0.004, np.concatenate([u, u[:14]])
+    t, u = np.arange(90) * 0.004, np.concatenate([u, u[:14]]) - [1.0, 0.0]  # u1 < 0 at times: clipped
     (tmp_path / "u.csv").write_text(
         "t,u1,u2\n" + "".join(f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(t.tolist(), *u.T.tolist()))
     )
