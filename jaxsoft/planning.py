@@ -164,6 +164,8 @@ def _experiment_checks(values, where, ctx):
         )
     if "markers" not in values and "pose" not in values:
         raise ConfigError(f"{where}: give markers ([[experiment.markers]]) and/or a pose ([experiment.pose])")
+    if "pose" in values and "markers" in values and re.fullmatch(r"m\d+", values["pose"]["name"]):
+        raise ConfigError(f"{where} pose name: {values['pose']['name']!r} is a marker's column prefix")
     if "angle_noise_rad" in values and "pose" not in values:
         raise ConfigError(
             f"{where} angle_noise_rad: only a pose has an angle, and there is no [experiment.pose]"

@@ -155,11 +155,12 @@ def test_outputs_are_not_overwritten_without_force(tmp_path, capsys):
     assert json.loads((out / "arm_true_params.json").read_text())["ke"] == [500.0, 400.0]
     log = load_experiment(out / "arm.csv")
     assert log.u is None and log.y.shape == (7, 7) and "inputs" not in log.meta
-    assert (out / "trajectory.csv").is_file()
+    assert json.loads((out / "trajectory.json").read_text())["experiment"] == "arm.csv"
 
 
 def test_inputs_from_a_csv_and_channels_in_the_sidecar(tmp_path):
-    """inputs_file gives the raw inputs (its own rate, its units); rows past t1 are left out."""
+    """inputs_file gives the raw inputs (its own rate, its units; rows past t1 left out,
+    clipped to min); a calibration goes to the truth file."""
     t, u = reference_inputs()
     t, u = np.arange(90) * 0.004, np.concatenate([u, u[:14]]) - [1.0, 0.0]  # u1 < 0 at times: clipped
     (tmp_path / "u.csv").write_text(
@@ -168,7 +169,8 @@ def test_inputs_from_a_csv_and_channels_in_the_sidecar(tmp_path):
     text = ARM + EXPERIMENT.replace(
         "input_rate_hz = 250.0", 'inputs_file = "u.csv"\nchannels_in_sidecar = true'
     )
-    spec = load_config(write(tmp_path, text + INPUTS.replace("signals = ", "# signals = ")))
+    text += INPUTS.replace("signals = ", "# signals = ")
+    spec = load_config(write(tmp_path, text))
     plan = spec["experiment"]
     np.testing.assert_array_equal(plan.t_u, t[:76])
     np.testing.assert_array_equal(plan.u, np.maximum(u[:76], [0.0, -np.inf]))  # min = 0 on u1
@@ -177,6 +179,11 @@ def test_inputs_from_a_csv_and_channels_in_the_sidecar(tmp_path):
         "unit": "N", "actuator": {"kind": "tendon", "offset_m": 0.02, "last_section": 2}, "gain": 0.9, "offset": 0.0,
         "lag_s": 0.02,
     }  # fmt: skip
+    assert plan.calibration is not None and "calibration" not in true_params(spec["params"], plan)
+    calibration = "\ncalibration = { base_m = [0.1, 0.2], angle_rad = 0.3, delay_s = 0.01 }\n"
+    plan = load_config(write(tmp_path, text.replace("seed = 7", "seed = 7" + calibration)))["experiment"]
+    truth = {"base_m": [0.1, 0.2], "angle_rad": 0.3, "delay_s": 0.01}
+    assert true_params(spec["params"], plan)["calibration"] == truth and float(plan.calibration.delay) == 0.01
     (tmp_path / "u.csv").write_text("t,u1,u2\n0,1,2\n0.004,1,2\n")
     with pytest.raises(ConfigError, match=r"u.csv: column 't' runs from 0 to 0.004 s; it must cover 0 to t1"):
         load_config(tmp_path / "job.toml")
@@ -200,6 +207,7 @@ def test_inputs_from_a_csv_and_channels_in_the_sidecar(tmp_path):
         (("[experiment.pose]\nsection = 2", "[experiment.pose]\nsection = 4"), r"pose section: section 4, but"),
         (('name = "arm"', 'name = "trajectory"'), r"\[experiment\] name: a file stem"),
         (('name = "arm"', 'name = "../arm"'), r"\[experiment\] name: a file stem"),
+        (("[experiment.pose]\nsection = 2", '[experiment.pose]\nsection = 2\nname = "m2"'), r"pose name: 'm2' is a marker's"),
         (("offset = 5.0\nsignals", "offset = 5.0\n# signals"), r"inputs #2: missing signals \(its program\)"),
         (("input_rate_hz = 250.0", ""), r"missing input_rate_hz"),
         (("seed = 7", 'seed = 7\ninputs_file = "u.csv"'), r"inputs #1 signals: the inputs come from inputs_file"),
