@@ -89,9 +89,14 @@ def _chamber_sections(values, where, ctx):
         raise ConfigError(f"{where} sections: first section {first} after the last {last}")
 
 
-def _min_below_max(values, where, ctx):
+def _input_checks(values, where, ctx):
     if "min" in values and "max" in values and values["min"] > values["max"]:
         raise ConfigError(f"{where}: min ({values['min']}) above max ({values['max']})")
+    kind, unit = values["actuator"]["kind"], values["unit"]
+    if (kind == "tendon") != (unit == "N"):
+        raise ConfigError(
+            f"{where} unit: a {kind} takes {'a tension, N' if kind == 'tendon' else 'a pressure, Pa, kPa or bar'}, got {unit!r}"
+        )
 
 
 _MARKER = Table(
@@ -152,7 +157,7 @@ _INPUT = Table(
                        tag="type", variants=signal_variants("the input's unit")),
         ),
     },
-    checks=(_min_below_max,),
+    checks=(_input_checks,),
 )  # fmt: skip
 
 

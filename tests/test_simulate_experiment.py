@@ -204,6 +204,8 @@ def test_inputs_from_a_csv_and_channels_in_the_sidecar(tmp_path):
         (('unit = "kPa"', 'unit = "psi"'), r"inputs #2 unit must be one of \['N', 'Pa', 'bar', 'kPa'\]"),
         (('kind = "tendon"', 'kind = "cable"'), r"inputs #1 actuator.kind must be one of \['chamber', 'tendon'\]"),
         (("min = 0.0", "min = 0.0\nmax = -1.0"), r"inputs #1: min \(0.0\) above max \(-1.0\)"),
+        (('unit = "kPa"', 'unit = "N"'), r"inputs #2 unit: a chamber takes a pressure, Pa, kPa or bar, got 'N'"),
+        (('unit = "N"', 'unit = "bar"'), r"inputs #1 unit: a tendon takes a tension, N, got 'bar'"),
         (("[experiment.pose]\nsection = 2", "[experiment.pose]\nsection = 4"), r"pose section: section 4, but"),
         (('name = "arm"', 'name = "trajectory"'), r"\[experiment\] name: a file stem"),
         (('name = "arm"', 'name = "../arm"'), r"\[experiment\] name: a file stem"),

@@ -305,7 +305,7 @@ def run(args) -> int:
         "dt": runargs["dt"], "t1": runargs["t1"], "save_every": runargs["save_every"], "solver": runargs["solver"],
         "dtype": spec["dtype"], "config": str(config_path), "status": status,
     }  # fmt: skip
-    if plan is not None:
+    if plan is not None and traj.ok:
         metadata["experiment"] = plan.outputs[0]  # the log of what the set-up records of this rollout
     io.write_log(out / LOG_NAME, traj.t, traj.q, traj.tau, qd=traj.qd, metadata=metadata, force=args.force)
     errors = None if spec["desired"] is None else tracking_error(spec["desired"], traj)[0]
