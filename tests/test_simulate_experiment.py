@@ -136,12 +136,37 @@ def test_job_writes_the_log_observe_rollout_records(tmp_path):
     assert truth["gain"] == [0.9, 1.0] and truth["offset"] == [0.0, 5.0] and truth["lag_s"] == [0.02, 0.0]
 
 
+FREE = """
+[model]
+n_sections = 1
+
+[params]
+mass = 1.0
+kb = 0.5
+ke = 500.0
+rest_length = 0.3
+damping = [1.0, 0.005]
+
+[run]
+dt = 2e-3
+t1 = 0.1
+save_every = 5
+
+[inputs]
+kind = "signals"
+signals = [{ type = "step", joint = "kappa1", amplitude = 0.05 }]
+
+[experiment]
+name = "arm"
+observation_rate_hz = 60.0
+markers = [{ section = 1, fraction = 1.0 }]
+"""
+
+
 def test_outputs_are_not_overwritten_without_force(tmp_path, capsys):
     """A markers-only experiment of an arm driven by [inputs]: refused before any work while
     any of its outputs exists (one is enough), rewritten with --force."""
-    drive = '\n[inputs]\nkind = "signals"\n[[inputs.signals]]\ntype = "step"\njoint = "kappa2"\namplitude = 0.05\n'
-    markers_only = EXPERIMENT.replace("input_rate_hz = 250.0\n", "")
-    job = write(tmp_path, ARM.replace("t1 = 0.3", "t1 = 0.1") + drive + markers_only)
+    job = write(tmp_path, FREE)
     out = tmp_path / "out"
     out.mkdir()
     (out / "arm_true_params.json").write_text("{}")
@@ -152,10 +177,12 @@ def test_outputs_are_not_overwritten_without_force(tmp_path, capsys):
     assert (out / "arm_true_params.json").read_text() == "{}"
     assert cli.main(["simulate", str(job), "--out", str(out), "--quiet", "--force"]) == 0
     assert sorted(p.name for p in out.glob("arm*")) == ["arm.csv", "arm.json", "arm_true_params.json"]
-    assert json.loads((out / "arm_true_params.json").read_text())["ke"] == [500.0, 400.0]
+    assert json.loads((out / "arm_true_params.json").read_text())["ke"] == [500.0]
     log = load_experiment(out / "arm.csv")
-    assert log.u is None and log.y.shape == (7, 7) and "inputs" not in log.meta
+    assert log.u is None and log.y.shape == (7, 2) and "inputs" not in log.meta and log.noise_std is None
     assert json.loads((out / "trajectory.json").read_text())["experiment"] == "arm.csv"
+    trajectory = np.genfromtxt(out / "trajectory.csv", delimiter=",", names=True)
+    np.testing.assert_array_equal(trajectory["tau2"], 0.05)  # the arm is driven by [inputs]
 
 
 def test_inputs_from_a_csv_and_channels_in_the_sidecar(tmp_path):
