@@ -113,7 +113,8 @@ SCHEMA = Table(
         "model": Choice("model fitted (--model)", choices=("PCC", "Paper2007"), default="PCC"),
         "free": Names("fitted Params fields, all entries of each (--free); for experiment logs also the "
                       "input channels' gain, offset, lag and the tracker's base, angle, delay",
-                      choices=FITTABLE + CHANNEL_FIELDS + CALIBRATION_FIELDS, what="fields", default=DEFAULT_FREE),
+                      choices=FITTABLE + CHANNEL_FIELDS + CALIBRATION_FIELDS, what="Params fields",
+                      default=DEFAULT_FREE),
         "fixed": _fields_table("known values (default: sidecar section_mass_kg, gravity_m_s2), SI units"),
         "init": _fields_table("start here instead of the equation-error estimate, SI units"),
         "bounds": _pairs_table("name = [low, high] on free fields, SI units", NON_NEGATIVE, POSITIVE,
