@@ -118,3 +118,16 @@ def test_fit_recovers_kb_gain_and_lag_from_off_starts(run):
         assert np.all((low <= value) & (value <= high)) and np.all(high / low < 2.0), name
     with pytest.raises(ValueError, match=r"cannot fit \['stiffness'\]"):
         fit_observations(MODEL, start, channels, CALIBRATION, Y0, run, free=("stiffness",))
+
+
+def test_fit_recovers_the_tracker_calibration(run):
+    """The calibration is fitted as it is (either sign): base 2 cm, angle 0.05 rad and
+    delay 4 ms off are recovered (exact markers), each inside its symmetric 95 % interval."""
+    off = Calibration(CALIBRATION.base + jnp.array([0.02, -0.02]), CALIBRATION.angle - 0.05, jnp.asarray(0.0))
+    fit = fit_observations(MODEL, PARAMS, CHANNELS, off, Y0, run, free=("base", "angle", "delay"), n_sub=2)
+    truth = {"base": CALIBRATION.base, "angle": CALIBRATION.angle, "delay": CALIBRATION.delay}
+    for name, value in truth.items():
+        np.testing.assert_allclose(fit.values[name], np.atleast_1d(np.asarray(value)), atol=1e-6, err_msg=name)
+        low, high = fit.interval95(name)
+        assert np.all((low <= value) & (value <= high)) and np.all(high - low < 1e-3), name
+    assert fit.labels == ["base[1]", "base[2]", "angle", "delay"]
