@@ -165,11 +165,14 @@ class ObservationFit:
 
 
 def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd", callback=None):
-    """Levenberg-Marquardt on `problem` from `(theta, states)`; **returns** `ObservationFit`."""
+    """Levenberg-Marquardt on `problem` from `(theta, states)`, the segments spread over
+    the local devices (`spread_segments`); **returns** `ObservationFit`."""
     n_sub_ = jnp.int32(n_sub)
+    spread, place = spread_segments(problem)
 
     def blocks(log_params, states_):
-        return normal_equations(problem, jacobian, jnp.asarray(log_params), jnp.asarray(states_), n_sub_)
+        out = normal_equations(spread, jacobian, jnp.asarray(log_params), place(states_), n_sub_)
+        return out.first(problem.segments.count)
 
     try:
         solution, at = levenberg_marquardt(
@@ -211,6 +214,30 @@ def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd
         n_sub=int(n_sub), linear=tuple(name for name in free.names if name in LINEAR_FIELDS),
         at_bound={name: at_bound[part] for name, part in free.slices().items()},
     )  # fmt: skip
+
+
+def spread_segments(problem):
+    """`(problem, place)`: the problem with its segments padded to a multiple of the local
+    device count (copies of the last one, zero weight) and sharded along the segment axis,
+    so each device rolls out its share (one per CPU core under `jaxsoft identify`);
+    `place(states)` does the same to segment states `(S, 4N)`. On one device: unchanged."""
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return problem, jnp.asarray
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    seg = problem.segments
+    pad = -seg.count % len(devices)
+    sharding = NamedSharding(Mesh(np.array(devices), ("segments",)), PartitionSpec("segments"))
+
+    def place(x, scale=1):
+        x = jnp.asarray(x)
+        return jax.device_put(jnp.concatenate([x, jnp.repeat(scale * x[-1:], pad, axis=0)]), sharding)
+
+    padded = dataclasses.replace(
+        seg, start=place(seg.start), t=place(seg.t), y=place(seg.y), weight=place(seg.weight, 0)
+    )
+    return dataclasses.replace(problem, segments=padded), place
 
 
 def make_observation_problem(model, params, channels, calibration, run, segments, free, free_states=True,
