@@ -116,8 +116,8 @@ def test_intervals_cover_the_truth_in_at_least_16_of_20_seeds(experiment):
     for seed in range(20):
         noise = NOISE * np.random.default_rng(100 + seed).normal(size=clean.shape)
         # From the truth, stopped once the cost moves by < 1e-5 (about 0.01 in chi^2): 11 iterations, not 17.
-        fit = fit_experiment(dataclasses.replace(log, y=clean + noise), start=start, free=FREE, initialize=False,
-                             channels={"gain": GAIN, "lag": LAG}, ftol=1e-5)  # fmt: skip
+        fit = fit_experiment(dataclasses.replace(log, y=clean + noise), start=start, free=FREE,
+                             initialize=False, channels={"gain": GAIN, "lag": LAG}, ftol=1e-5)  # fmt: skip
         for name, inside in covered(fit).items():
             hits[name] += inside
     assert min(int(h.min()) for h in hits.values()) >= 16, hits

@@ -134,7 +134,8 @@ def metrics_of(fit, log):
     coordinates = types.SimpleNamespace(q=log.y[seen], t=log.t[seen], source=log.source)
     entry = prediction_entry("open_loop", coordinates, np.asarray(predicted)[seen], noise, status)
     metrics = {
-        "coordinates": log.names, "chi2_per_dof": fit.chi2_dof, "cost": fit.cost, "iterations": fit.iterations,
+        "coordinates": log.names, "chi2_per_dof": fit.chi2_dof, "cost": fit.cost,
+        "iterations": fit.iterations,
         "converged": fit.converged, "message": fit.message, "seconds": fit.seconds, "n_sub": fit.n_sub,
         "warnings": fit.warnings, "open_loop": entry,
     }  # fmt: skip

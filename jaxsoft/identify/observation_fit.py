@@ -45,6 +45,8 @@ DEFAULT_FREE = ("kb", "ke", "rest_length", "damping", "gain", "lag")
 LAG_START_S = 0.01
 # Log-fitted entries stay within this factor of their start unless bounds are given.
 DEFAULT_RANGE = 1e4
+# Damping ratio of the start of a damping entry the equation error cannot determine.
+FALLBACK_DAMPING_RATIO = 0.05
 # Factors on the start lag tried by the equation-error start (the one that fits best is kept).
 LAG_GRID = tuple(np.geomspace(0.1, 10.0, 9))
 
@@ -303,6 +305,19 @@ def start_params(log, start):
     return Params(**fields)
 
 
+def damping_fallback(model, params, undetermined, ratio=FALLBACK_DAMPING_RATIO):
+    """`params` with the `undetermined` `(2N,)` damping entries (the equation error gave
+    them <= 0) at `ratio` of critical for their joint alone, `2 ratio sqrt(K_ii M_ii)`
+    (strain stiffness and mass-matrix diagonal at the rest lengths, straight): a start of
+    the right order of magnitude, where the given one may be far off."""
+    if not np.any(undetermined):
+        return params
+    n = model.n_sections
+    q = jnp.concatenate([params.rest_length, jnp.zeros(n)])
+    critical = 2.0 * jnp.sqrt(model.strain_stiffness(params, q) * jnp.diagonal(model.mass_matrix(params, q)))
+    return params.replace(damping=jnp.where(jnp.asarray(undetermined), ratio * critical, params.damping))
+
+
 def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=None, calibration=None,
                    segment_s=0.5, n_sub=None, max_iter=40, ftol=1e-6, noise_std=None, bounds=None,
                    initialize=True, window_s=0.05, callback=None):  # fmt: skip
@@ -334,8 +349,11 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     model = PCC(log.n_sections) if model is None else model
     actuators, sidecar_channels = actuators_from_meta(log.meta, log.n_sections, where)
     if isinstance(channels, dict):
-        channels = Channels(**{f.name: jnp.asarray(channels.get(f.name, getattr(sidecar_channels, f.name)), float)
-                               for f in dataclasses.fields(Channels)})  # fmt: skip
+        given = {
+            f.name: channels.get(f.name, getattr(sidecar_channels, f.name))
+            for f in dataclasses.fields(Channels)
+        }
+        channels = Channels(**{name: jnp.asarray(value, float) for name, value in given.items()})
     channels = sidecar_channels if channels is None else channels
     if "lag" in free:
         channels = dataclasses.replace(channels, lag=jnp.where(channels.lag > 0, channels.lag, LAG_START_S))
@@ -350,6 +368,7 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
         from jaxsoft.identify.parameterization import FreeSet
 
         with_gains = "gain" in free
+        start_damping = params.damping
         lags = LAG_GRID if "lag" in free else (1.0,)
         candidates = []
         for factor in lags:  # the lag is not linear: the equation error at a few lags, the best kept
@@ -367,6 +386,14 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
         _, factor, estimate = min(candidates, key=lambda c: c[0])
         channels = dataclasses.replace(channels, lag=channels.lag * factor)
         params, warnings = estimate.params, list(estimate.warnings)
+        undetermined = np.asarray(estimate.params.damping) == np.asarray(start_damping)
+        if "damping" in fields and undetermined.any():
+            params = damping_fallback(model, params, undetermined)
+            entries = [int(i) + 1 for i in np.flatnonzero(undetermined)]
+            values = np.round(np.asarray(params.damping)[undetermined], 4).tolist()
+            ratio = FALLBACK_DAMPING_RATIO
+            note = f"equation error: damping{entries} undetermined: starting from {ratio:g} of critical, {values}"
+            warnings = [w for w in warnings if not w.startswith("equation error: damping")] + [note]
         if with_gains:
             channels = dataclasses.replace(channels, gain=jnp.asarray(estimate.gains))
     segments = cut_segments(run, segment_s, float(calibration.delay))
