@@ -10,8 +10,11 @@ segments of `segment_s` seconds of input samples. Each segment is rolled out fro
 initial state (a free unknown, started from the per-frame kinematic inversion, smoothed)
 and observed at the frames that fall in it (`observation_error.observed_through`).
 Levenberg-Marquardt (`solvers.levenberg_marquardt`) on the bordered block-diagonal
-Gauss-Newton system, forward-mode Jacobians; 95 % intervals from the Schur complement
-(`uncertainty.summarize`, scaled by chi^2/dof as the joint-space fit).
+Gauss-Newton system (Jacobians by forward differences of vmapped rollouts, or forward
+mode), the segments spread over the CPU cores; 95 % intervals from the Schur complement
+(`uncertainty.summarize`, scaled by chi^2/dof as the joint-space fit). The start: the
+equation error on the inverted joints estimates the `Params` fields and the gains (the lag
+from a grid), `observation_segments.joint_log`.
 
 The unknowns `theta`: the logarithms of the free `Params` fields, gains and lags (positive
 by construction, relative steps), and the channel offsets, tracker base (m), angle (rad)
