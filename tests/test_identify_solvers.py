@@ -6,6 +6,7 @@ optimizer names. Fast, for the mutation run (issue 15, `benchmarks/mutation.py`)
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from test_identify_parts import sidecar_log
 
@@ -186,3 +187,104 @@ def test_forward_differences_keep_their_accuracy_in_float32():
     exact = jax.jacfwd(lambda v: jnp.sin(v) * v[::-1])(x)
     assert value.dtype == jnp.float32
     np.testing.assert_allclose(jac, exact, atol=2e-3)
+
+
+# -- minimize_optax's loop on a loss written out here (no rollout: `solvers.loss` is replaced) --
+
+
+def quadratic(target, weights=(1.0, 1.0)):
+    """A loss with its minimum 1.0 at `log_params = target`, in the signature of `problem.loss`."""
+    target, weights = jnp.asarray(target), jnp.asarray(weights)
+    return lambda theta, prob: 1.0 + jnp.sum(weights * (theta.log_params - target) ** 2)
+
+
+@pytest.fixture
+def written_loss(monkeypatch):
+    """`use(loss)` makes `minimize_optax` minimise `loss(variables, problem)` instead of the rollout's."""
+    return lambda f: monkeypatch.setattr(solvers, "loss", f)
+
+
+def test_minimize_optax_finds_the_minimum_and_reports_each_step(written_loss):
+    written_loss(quadratic([0.5, -0.25], [1.0, 10.0]))
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([-1.0, 1.0]), prob.segments.y0)
+    calls = []
+    solution = solvers.minimize_optax(prob, start, max_iter=50, callback=lambda *a: calls.append(a))
+    np.testing.assert_allclose(solution.variables.log_params, [0.5, -0.25], atol=1e-6)
+    assert solution.converged and solution.message == "converged (cost decrease below tolerance)"
+    assert solution.cost == pytest.approx(1.0, abs=1e-10) and solution.cost == min(solution.history)
+    assert solution.history[0] == pytest.approx(1.0 + 1.5**2 + 10.0 * 1.25**2)  # the start's cost
+    assert [c[0] for c in calls] == list(range(1, solution.iterations + 1))
+    assert [c[1] for c in calls] == solution.history[: solution.iterations]
+    assert all(np.isnan(c[2]) and np.isnan(c[3]) for c in calls)
+    assert isinstance(solution.variables.log_params, np.ndarray) and solution.seconds > 0
+    np.testing.assert_array_equal(solution.variables.states, prob.segments.y0)  # states fixed
+
+
+def test_minimize_optax_keeps_to_the_bounds(written_loss):
+    written_loss(quadratic([0.5, -0.25]))
+    bounded = lm_problem(bounds={"kb": (np.exp(-2.0), np.exp(0.2))})  # log_params[0] <= 0.2
+    start = problem.Variables(jnp.asarray([-1.0, 1.0]), bounded.segments.y0)
+    for optimizer, tol in (("lbfgs", 1e-6), (optax.adam(0.1), 1e-2)):
+        solution = solvers.minimize_optax(bounded, start, optimizer=optimizer, max_iter=200)
+        # On the bound, not past it:
+        assert solution.variables.log_params[0] == float(bounded.upper[0]), optimizer
+        assert solution.variables.log_params[1] == pytest.approx(-0.25, abs=tol), optimizer
+        assert solution.cost == pytest.approx(1.0 + 0.3**2, abs=tol**2), optimizer
+
+
+def test_minimize_optax_stops_after_500_steps_by_default():
+    """Adam at its default rate moves 0.01 a step: from 10, every step still gains."""
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([10.0, 10.0]), prob.segments.y0)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(solvers, "loss", quadratic([0.0, 0.0]))
+        solution = solvers.minimize_optax(prob, start, optimizer="adam")
+    assert solution.iterations == 500 and not solution.converged and solution.message == "reached max_iter"
+    assert np.all((5.0 < solution.variables.log_params) & (solution.variables.log_params < 6.0))
+
+
+def test_minimize_optax_stops_after_5_steps_that_gain_less_than_ftol(written_loss):
+    written_loss(quadratic([0.0, 0.0]))
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([10.0, 10.0]), prob.segments.y0)
+    solution = solvers.minimize_optax(prob, start, optimizer="adam", ftol=1.0)  # no step gains 100 %
+    assert solution.iterations == 6 and solution.converged
+    assert all(b < a for a, b in zip(solution.history, solution.history[1:]))
+
+
+def test_minimize_optax_refuses_a_failed_start_and_survives_a_later_failure(written_loss):
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([0.0, 0.0]), prob.segments.y0)
+    written_loss(lambda theta, p: jnp.inf * (1.0 + jnp.sum(theta.log_params**2)))
+    with pytest.raises(ValueError, match="the simulation from the initial estimate fails"):
+        solvers.minimize_optax(prob, start, optimizer="adam")
+    # Finite up to log_params[0] = 0.5, NaN beyond (a rollout that diverges): the best finite point.
+    good = quadratic([1.0, 0.0])
+    written_loss(lambda theta, p: jnp.where(theta.log_params[0] < 0.5, good(theta, p), jnp.nan))
+    solution = solvers.minimize_optax(prob, start, optimizer=optax.adam(0.3), max_iter=20)
+    assert np.isnan(solution.history).any() and np.isfinite(solution.cost)
+    assert solution.cost == min(c for c in solution.history if np.isfinite(c))
+    assert 0.0 < solution.variables.log_params[0] < 0.5
+
+
+def test_minimize_optax_refits_the_segment_states_at_each_step(written_loss, monkeypatch):
+    """Free states: the states come back refitted at the solution, by `state_iterations` steps."""
+    prob = lm_problem(free_states=True)
+    S = prob.segments.count
+    target = jnp.arange(S * 4.0).reshape(S, 4) / 10.0
+    asked = []
+
+    def refit(p, log_params, states, iterations):
+        asked.append(iterations)
+        return target * log_params[0]
+
+    monkeypatch.setattr(gauss_newton, "refit_states", refit)
+    good = quadratic([0.5, -0.25])
+    written_loss(lambda theta, p: good(theta, p) + jnp.sum((theta.states - target * 0.5) ** 2))
+    start = problem.Variables(jnp.asarray([-1.0, 1.0]), jnp.zeros((S, 4)))
+    solution = solvers.minimize_optax(prob, start, max_iter=50, state_iterations=2)
+    np.testing.assert_allclose(solution.variables.log_params, [0.5, -0.25], atol=1e-5)
+    refitted = target * solution.variables.log_params[0]
+    np.testing.assert_allclose(solution.variables.states, refitted, rtol=1e-12)
+    assert solution.cost == pytest.approx(1.0, abs=1e-9) and set(asked) == {2}
