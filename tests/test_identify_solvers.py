@@ -288,3 +288,12 @@ def test_minimize_optax_refits_the_segment_states_at_each_step(written_loss, mon
     refitted = target * solution.variables.log_params[0]
     np.testing.assert_allclose(solution.variables.states, refitted, rtol=1e-12)
     assert solution.cost == pytest.approx(1.0, abs=1e-9) and set(asked) == {2}
+
+
+def test_forward_differences_scale_their_step_with_the_point():
+    """The step is relative: at |x| = 1e6 an absolute 1e-6 step would be a few ulps of x."""
+    from jaxsoft.identify.gauss_newton import _value_and_jacobian
+
+    x = jnp.asarray([1e6, -3e6])
+    _, jac = _value_and_jacobian(lambda v: v**2 / 1e6, x, "fd")
+    np.testing.assert_allclose(jac, np.diag([2.0, -6.0]), rtol=1e-5, atol=1e-9)
