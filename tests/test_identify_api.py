@@ -35,13 +35,16 @@ def test_grad_of_loss_matches_finite_differences(small):
     assert np.isfinite(value) and value > 0
     f = jax.jit(loss)
     rng = np.random.default_rng(0)
+    h = 1e-6
     for _ in range(3):  # directional derivatives along random directions, central differences
         direction = jax.tree_util.tree_map(lambda x: jnp.asarray(rng.normal(size=x.shape)), theta)
-        h = 1e-6
         plus = jax.tree_util.tree_map(lambda x, d: x + h * d, theta, direction)
         minus = jax.tree_util.tree_map(lambda x, d: x - h * d, theta, direction)
         fd = (f(plus, small) - f(minus, small)) / (2 * h)
-        ad = sum(jnp.vdot(g, d) for g, d in zip(jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(direction)))
+        ad = sum(
+            jnp.vdot(g, d)
+            for g, d in zip(jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(direction))
+        )
         np.testing.assert_allclose(float(ad), float(fd), rtol=1e-6)
 
 
@@ -62,9 +65,21 @@ def test_loss_vmaps_over_parameters(small):
     shifts = jnp.outer(jnp.linspace(-0.1, 0.1, 3), jnp.ones(small.free.size))
     thetas = jax.vmap(lambda shift: dataclasses.replace(truth, log_params=truth.log_params + shift))(shifts)
     batched = jax.jit(jax.vmap(loss, (0, None)))(thetas, small)
-    one = [float(jax.jit(loss)(jax.tree_util.tree_map(lambda x: x[i], thetas), small)) for i in range(3)]
+    one = [float(jax.jit(loss)(jax.tree_util.tree_map(lambda x, i=i: x[i], thetas), small)) for i in range(3)]
     np.testing.assert_allclose(batched, one, rtol=1e-12)
     assert batched[1] < min(batched[0], batched[2])  # the truth fits best
+
+
+def test_robust_gauss_newton_gradient_is_half_the_robust_loss_gradient(small):
+    """IRLS: residuals and Jacobian rows both scaled by sqrt(rho'), so `gt` is grad(loss) / 2."""
+    problem = dataclasses.replace(small, robust="huber", robust_scale=0.5)
+    theta = problem.variables(TRUE.replace(kb=1.2 * TRUE.kb))
+    blocks = gauss_newton.evaluator(problem, problem, jnp.asarray, "jvp")(theta.log_params, theta.states)
+    f = jax.jit(lambda x: loss(dataclasses.replace(theta, log_params=x), problem))
+    np.testing.assert_allclose(float(blocks.cost), float(f(theta.log_params)), rtol=1e-12)
+    h, eye = 1e-5, np.eye(problem.free.size)
+    fd = [(f(theta.log_params + h * e) - f(theta.log_params - h * e)) / (2 * h) for e in eye]
+    np.testing.assert_allclose(2 * np.asarray(blocks.gt), fd, rtol=1e-5)
 
 
 @pytest.mark.parametrize("kind", ["huber", "cauchy"])
@@ -85,7 +100,7 @@ def test_huber_loss_resists_dropped_frames(log):
     bad = rng.choice(q.shape[0], q.shape[0] // 20, replace=False)
     q[bad] += rng.normal(size=(bad.size, 2)) * 20 * np.asarray(log.noise_std)
     corrupted = dataclasses.replace(log, q=q)
-    kwargs = dict(model=MODEL, init=TRUE, free=("kb", "ke"), fixed=TRUE, open_loop=False)
+    kwargs = {"model": MODEL, "init": TRUE, "free": ("kb", "ke"), "fixed": TRUE, "open_loop": False}
     plain = fit(corrupted, **kwargs)
     robust = fit(corrupted, robust="huber", robust_scale=3.0, **kwargs)
     error = lambda r: abs(float(r.params.kb[0]) / 2.0 - 1.0)
