@@ -118,6 +118,24 @@ def test_levenberg_marquardt_refuses_a_start_whose_rollout_fails():
         solvers.levenberg_marquardt(prob, synthetic_blocks(lambda t, y: rosenbrock(t, y) * jnp.inf, 2), start)
 
 
+def test_levenberg_marquardt_keeps_its_point_when_every_trial_rollout_fails():
+    """Residuals finite only at the start (every trial diverges): no step is taken, and the
+    solver says why instead of accepting the last failed trial."""
+    prob = lm_problem()
+    theta0 = jnp.asarray([0.5, -0.25])
+    start = problem.Variables(theta0, prob.segments.y0)
+
+    def residual(theta, states):
+        return jnp.where(jnp.all(theta == theta0), rosenbrock(theta, states), jnp.nan)
+
+    solution, _ = solvers.levenberg_marquardt(prob, synthetic_blocks(residual, 2), start, max_iter=10)
+    assert solution.message == "no step decreases the cost (at a minimum to working precision)"
+    assert solution.converged and solution.iterations == 1 and len(solution.history) == 1
+    np.testing.assert_array_equal(solution.variables.log_params, theta0)
+    per_segment = (10.0 * (-0.25 - 0.5**2)) ** 2 + (1.0 - 0.5) ** 2
+    assert solution.cost == solution.history[0] == pytest.approx(prob.segments.count * per_segment)
+
+
 def test_levenberg_marquardt_moves_each_segment_state_with_the_parameters():
     """Free states: each segment's residual wants its own state at a target that depends on theta."""
     prob = lm_problem(free_states=True)
