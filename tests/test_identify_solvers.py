@@ -1,7 +1,10 @@
 """The identification's solvers on residuals written out in the test (no rollout): the damped
 Gauss-Newton of a segment's initial state, Levenberg-Marquardt and its dense system, optax
-optimizer names. Fast, for the mutation run (issue 15, `benchmarks/mutation.py`).
+optimizer names and `minimize_optax`'s loop (on a loss written out here). Fast, for the
+mutation run (issue 15, `benchmarks/mutation.py`).
 """
+
+import time
 
 import jax
 import jax.numpy as jnp
@@ -109,6 +112,19 @@ def test_levenberg_marquardt_stops_at_max_iter_and_keeps_to_the_bounds():
     assert solution.variables.log_params[0] == pytest.approx(0.5, abs=1e-6)
     assert solution.variables.log_params[1] == pytest.approx(0.25, abs=1e-3)
     assert solution.cost == pytest.approx(0.25, rel=1e-5)  # (1 - 0.5)^2 at the bound
+
+
+def test_levenberg_marquardt_with_no_iterations_evaluates_the_start_and_times_itself():
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
+    blocks = jax.jit(synthetic_blocks(rosenbrock, 2))
+    none, at = solvers.levenberg_marquardt(prob, blocks, start, max_iter=0)
+    assert none.iterations == 0 and not none.converged and none.message == "reached max_iter"
+    assert none.cost == none.history[0] == pytest.approx(24.2) and float(at.cost) == none.cost
+    np.testing.assert_array_equal(none.variables.log_params, start.log_params)
+    begin = time.perf_counter()
+    short, _ = solvers.levenberg_marquardt(prob, blocks, start, max_iter=3)  # compiled: milliseconds
+    assert 0.0 < short.seconds <= time.perf_counter() - begin
 
 
 def test_levenberg_marquardt_refuses_a_start_whose_rollout_fails():
