@@ -285,6 +285,9 @@ def test_minimize_optax_stops_after_5_steps_that_gain_less_than_ftol(written_los
     solution = solvers.minimize_optax(prob, start, optimizer="adam", ftol=1.0)  # no step gains 100 %
     assert solution.iterations == 6 and solution.converged
     assert all(b < a for a, b in zip(solution.history, solution.history[1:]))
+    # The point after the last step is evaluated too, and kept: it is the best.
+    assert len(solution.history) == 7 and solution.cost == solution.history[-1]
+    np.testing.assert_allclose(solution.variables.log_params, 10.0 - 6 * 0.01, atol=1e-4)
 
 
 def test_minimize_optax_refuses_a_failed_start_and_survives_a_later_failure(written_loss):
