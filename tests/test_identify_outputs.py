@@ -14,8 +14,9 @@ from test_identify_parts import TWO
 from jaxsoft import PCC, InputTable, Params, simulate
 from jaxsoft.identify import metrics, report
 from jaxsoft.identify.fit import FitResult
+from jaxsoft.identify.output_error import substeps
 from jaxsoft.identify.parameterization import FreeSet
-from jaxsoft.identify.predict import Prediction, predict
+from jaxsoft.identify.predict import Prediction, predict, predict_one
 from jaxsoft.identify.smoothing import smoothed_states
 from jaxsoft.io import Log
 
@@ -155,3 +156,21 @@ def test_prediction_refuses_an_unknown_start_and_params_of_another_arm(moving):
         predict(ONE, moving, initial="zero")
     with pytest.raises(ValueError, match="got Params for 2 sections"):
         predict(TWO, moving, model=PCC(1))
+
+
+def test_predict_one_defaults_are_those_of_predict():
+    """`fit` predicts each log with `predict_one`: left to its defaults it gives `predict`'s
+    (at 500 Hz, where the 0.05 s smoothing window is above its 7-sample floor)."""
+    t = np.arange(251) * 0.002
+    tau = np.stack([8 + 1.5 * np.sin(2 * np.pi * 0.7 * t), 2 + 0.25 * np.sin(2 * np.pi * 1.3 * t)], axis=1)
+    q0, qd0 = jnp.asarray(MOVING_Y0[:2]), jnp.asarray(MOVING_Y0[2:])
+    traj = simulate(PCC(1), ONE, q0, qd0, InputTable(jnp.asarray(t), jnp.asarray(tau)), dt=1e-3, t1=0.5,
+                    save_every=2)  # fmt: skip
+    fast = Log(t, np.asarray(traj.q), tau, None, {"section_mass_kg": [0.4]}, "fast")
+    noise = np.array([1e-4, 1e-3])
+    n_sub, _ = substeps(PCC(1), ONE, [fast])
+    for initial in ("log", "fit"):
+        one = predict_one(PCC(1), ONE, fast, noise, n_sub, initial)
+        full = predict(ONE, fast, initial=initial, noise_std=noise)[0]
+        np.testing.assert_array_equal(one.initial_state, full.initial_state)
+        assert one.entry == full.entry
