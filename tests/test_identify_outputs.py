@@ -16,7 +16,7 @@ from jaxsoft.identify import metrics, report
 from jaxsoft.identify.fit import FitResult
 from jaxsoft.identify.output_error import substeps
 from jaxsoft.identify.parameterization import FreeSet
-from jaxsoft.identify.predict import Prediction, predict, predict_one
+from jaxsoft.identify.predict import Prediction, fit_state_arguments, predict, predict_one
 from jaxsoft.identify.smoothing import smoothed_states
 from jaxsoft.io import Log
 
@@ -174,3 +174,17 @@ def test_predict_one_defaults_are_those_of_predict():
         full = predict(ONE, fast, initial=initial, noise_std=noise)[0]
         np.testing.assert_array_equal(one.initial_state, full.initial_state)
         assert one.entry == full.entry
+
+
+def test_the_fitted_start_sees_the_first_fit_window_s_both_ends_included(moving):
+    noise = np.array([1e-4, 1e-3])
+    y0, tau, q, weight, dt, n_sub = fit_state_arguments(moving, noise, 3, fit_window_s=0.2)
+    assert tau.shape == (11, 2) and q.shape == (11, 2)  # t = 0, 0.02, ..., 0.2 s at 50 Hz
+    np.testing.assert_array_equal(q, moving.q[:11])
+    np.testing.assert_array_equal(tau, moving.tau[:11])
+    np.testing.assert_allclose(weight, 1.0 / noise)
+    q_s, qd_s, _ = smoothed_states(moving.q, moving.dt)
+    np.testing.assert_array_equal(y0, np.concatenate([q_s[0], qd_s[0]]))
+    assert float(dt) == pytest.approx(0.02) and n_sub == 3 and n_sub.dtype == np.int32
+    assert fit_state_arguments(moving, noise, 3, fit_window_s=10.0)[1].shape[0] == 101  # the whole log
+    assert fit_state_arguments(moving, noise, 3, fit_window_s=0.01)[1].shape[0] == 4  # at least 4
