@@ -5,19 +5,22 @@ Written for the mutation run (issue 15, `benchmarks/mutation.py`): fast, no roll
 test names the behaviour a user relies on.
 """
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from jaxsoft import PCC, Params
-from jaxsoft.identify import metrics, problem
+from jaxsoft.identify import metrics, output_error, problem
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params
 from jaxsoft.identify.problem import make_problem
 from jaxsoft.identify.segments import make_segments, spread_over_devices
 from jaxsoft.identify.smoothing import estimate_noise, smoothed_states
 from jaxsoft.integrate import NONFINITE, Status
 from jaxsoft.io import Log
+from jaxsoft.models.analysis import fastest_mode_and_rate
 
 TWO = Params(mass=[0.4, 0.3], kb=[2.0, 3.0], ke=[600.0, 500.0], rest_length=[0.35, 0.3],
              damping=[1.0, 2.0, 0.05, 0.07])  # fmt: skip
@@ -335,3 +338,35 @@ def test_logs_are_taken_one_or_many_and_an_empty_list_is_refused():
     with pytest.raises(ValueError, match="fit: no logs given"):
         problem.as_logs([])
     assert problem.model_for([log], None) == PCC(1)
+
+
+# -- output_error.substeps: RK4 sub-steps from the fastest mode and the damped rate --
+
+ONE = Params(mass=[0.4], kb=2.0, ke=600.0, rest_length=0.35, damping=[1.0, 0.05])
+
+
+def test_substeps_take_the_larger_of_the_accuracy_and_the_stability_counts():
+    log = smooth_log(101, 0.01)
+    probes = jnp.asarray(log.q[np.linspace(0, 100, 8).astype(int)])  # the 8 states it looks at
+    modes = jax.jit(jax.vmap(fastest_mode_and_rate, (None, None, 0)), static_argnums=0)
+    omega, rate = (float(jnp.max(x)) for x in modes(PCC(1), ONE, probes))
+    n_sub, omega_max = output_error.substeps(PCC(1), ONE, [log])
+    assert omega_max == omega and n_sub == max(math.ceil(omega * 0.01 / 0.5), math.ceil(rate * 0.01 / 2.0))
+    assert output_error.substeps(PCC(1), ONE, [log], omega_dt=0.05)[0] == math.ceil(omega * 0.01 / 0.05)
+    heavy = ONE.replace(damping=[1.0, 50.0])  # the curvature joint's damped rate rules
+    heavy_rate = float(jnp.max(modes(PCC(1), heavy, probes)[1]))
+    assert output_error.substeps(PCC(1), heavy, [log])[0] == math.ceil(heavy_rate * 0.01 / 2.0) > n_sub
+    slow = ONE.replace(ke=1e-3, kb=1e-4, damping=1e-4)
+    assert output_error.substeps(PCC(1), slow, [log])[0] == 1  # at least one
+
+
+def test_substeps_refuse_a_count_above_the_cap_and_a_non_finite_mode():
+    log = smooth_log(101, 0.01)
+    with pytest.raises(
+        ValueError, match=r"needs \d+ RK4 sub-steps per sample of 0.01 s, above the cap of 2000"
+    ):
+        output_error.substeps(PCC(1), ONE.replace(ke=6e9), [log])
+    q = log.q.copy()
+    q[0] = np.nan  # one probed state without a finite mode: refused, not skipped
+    with pytest.raises(ValueError, match="the model's fastest mode is not finite at the logged states"):
+        output_error.substeps(PCC(1), ONE, [Log(log.t, q, log.tau, None, {}, "a")])

@@ -54,11 +54,13 @@ def substeps(model, params, logs, omega_dt=0.5, n_probe=8):
     `rate_max h <= STABLE_RATE_H` (stability of heavily damped joints), with `omega_max`,
     `rate_max` from `jaxsoft.models.analysis.fastest_mode_and_rate` over a few states of
     the logs. Returns `(n_sub, omega_max)`; raises `ValueError` above `MAX_SUBSTEPS`."""
-    omega = rate = 0.0
-    for log in logs:
-        for k in np.linspace(0, log.t.shape[0] - 1, n_probe).astype(int):
-            o, r = _probe(model, params, jnp.asarray(log.q[k]))
-            omega, rate = max(omega, float(o)), max(rate, float(r))
+    probes = [
+        _probe(model, params, jnp.asarray(log.q[k]))
+        for log in logs
+        for k in np.linspace(0, log.t.shape[0] - 1, n_probe).astype(int)
+    ]
+    # np.max, not Python's max: a NaN mode (a singular mass matrix) must not be skipped.
+    omega, rate = (float(np.max(np.asarray(x))) for x in zip(*probes))
     if not (np.isfinite(omega) and np.isfinite(rate)):
         raise ValueError("the model's fastest mode is not finite at the logged states: check the parameters")
     dt = logs[0].dt
