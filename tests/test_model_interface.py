@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from jaxsoft import PCC, Paper2007, Params
+from jaxsoft.models import analysis
 
 MODELS = [PCC, Paper2007]
 TWO = Params(mass=[0.4, 0.3], kb=[2.0, 3.0], ke=[600.0, 500.0], rest_length=[0.35, 0.3],
@@ -119,3 +120,27 @@ def test_damping_and_inputs_enter_the_acceleration_linearly(kind):
     slower = np.asarray(model.acceleration(damped, Q, QD, TAU))
     np.testing.assert_allclose(slower - base, np.linalg.solve(M, [-0.5 * 0.1, 0.0, 0.0, 0.0]), rtol=1e-9,
                                atol=1e-12)  # fmt: skip
+
+
+def test_modal_analysis_is_the_linearised_dynamics_at_rest():
+    """`models.analysis` against the Jacobian of the first-order dynamics at a state held by
+    its static torque (so M^-1 K and M^-1 D are all that remain), and numpy's eigenvalues (to
+    1e-5: at 3 nodes the Jacobian of the forces and the energy's Hessian differ at about 1e-6)."""
+    model, q = PCC(2, n_nodes=3), Q
+
+    @jax.jit
+    def linearised(params):
+        hold = sum(model.potential_forces(params, q))
+        rhs = lambda y: jnp.concatenate([y[4:], model.acceleration(params, y[:4], y[4:], hold)])
+        A = jax.jacfwd(rhs)(jnp.concatenate([q, jnp.zeros(4)]))
+        M, K = model.mass_matrix(params, q), analysis.stiffness_matrix(model, params, q)
+        omega, rate = analysis.fastest_mode_and_rate(model, params, q)
+        return A, M, K, omega, rate, analysis.fastest_mode(model, params, q)
+
+    for params in (TWO.replace(damping=0.0), TWO):
+        A, M, K, omega, rate, alone = (np.asarray(x) for x in linearised(params))
+        np.testing.assert_allclose(-A[4:, :4], np.linalg.solve(M, K), rtol=1e-5)  # K: the Hessian
+        expected = np.sqrt(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M, K)))))
+        np.testing.assert_allclose([omega, alone], [expected, expected], rtol=1e-10)
+        np.testing.assert_allclose(rate, np.max(np.abs(np.linalg.eigvals(A))), rtol=1e-5)
+    assert rate > omega  # damping moves the eigenvalues off the imaginary axis
