@@ -370,3 +370,15 @@ def test_substeps_refuse_a_count_above_the_cap_and_a_non_finite_mode():
     q[0] = np.nan  # one probed state without a finite mode: refused, not skipped
     with pytest.raises(ValueError, match="the model's fastest mode is not finite at the logged states"):
         output_error.substeps(PCC(1), ONE, [Log(log.t, q, log.tau, None, {}, "a")])
+
+
+def test_open_loop_compiles_once_per_log_length_whatever_the_substeps():
+    """A stiffer estimate asks for more sub-steps: that must not cost a new compile."""
+    log = smooth_log(41, 0.01)
+    args = output_error.open_loop_arguments(log, 1)
+    before = output_error.open_loop._cache_size()
+    runs = [output_error.open_loop(PCC(1), ONE, *args[:3], np.int32(n)) for n in (1, 2, 5)]
+    assert output_error.open_loop._cache_size() == before + 1
+    assert all(int(status.code) == 0 for _, status in runs) and runs[0][0].shape == (41, 2)
+    errors = [float(np.max(np.abs(run[0] - runs[2][0]))) for run in runs[:2]]
+    assert errors[0] > errors[1] > 0.0  # each count is used, and more sub-steps converge
