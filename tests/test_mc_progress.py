@@ -28,11 +28,15 @@ def test_reports_count_rate_and_eta_from_the_resumed_counts():
     assert seen[-1] == Progress(3, 4, 100, 100, 15.0, 80 / 15.0, 0.0, 0.0)
 
 
-def test_before_any_rollout_rate_and_eta_are_unknown():
-    seen = []
-    meter = Meter(seen.append, n_chunks=1, n_samples=10, clock=lambda: 3.0)
-    meter.chunk_done()
+def test_before_any_rollout_or_any_time_rate_and_eta_are_unknown():
+    now, seen = [3.0], []
+    meter = Meter(seen.append, n_chunks=2, n_samples=10, clock=lambda: now[0])
+    now[0] = 4.0
+    meter.chunk_done()  # time passed, no rollout yet
     assert seen[-1].samples_done == 0 and math.isnan(seen[-1].rollouts_per_s) and math.isnan(seen[-1].eta_s)
+    meter = Meter(seen.append, n_chunks=1, n_samples=10, clock=lambda: now[0])
+    meter.call_done(5)  # rollouts, but no time passed
+    assert seen[-1].samples_done == 5 and math.isnan(seen[-1].rollouts_per_s) and math.isnan(seen[-1].eta_s)
     Meter(None, 1, 10).chunk_done()  # no callback: nothing to call
 
 
