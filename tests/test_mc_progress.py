@@ -56,6 +56,17 @@ def test_a_running_call_reports_its_share_of_the_horizon_every_heartbeat():
                                HEARTBEAT_S)  # fmt: skip
     meter.call_done(20)
     assert seen[-1].samples_done == 20 and seen[-1].call_s == 0.0
+    # A call that finishes none of this process's rollouts (n_rollouts left at 0) adds none.
+    reported.clear()
+    start = now[0]
+
+    def idle():
+        meter.advance(0.5)
+        now[0] = start + HEARTBEAT_S
+        assert reported.wait(10.0)
+
+    meter.run(idle)
+    assert seen[-1].samples_done == 20 and seen[-1].rollouts_per_s == 20 / now[0]
 
 
 def test_an_error_in_the_call_is_raised_in_the_caller_and_a_stopped_meter_stops_the_call():
