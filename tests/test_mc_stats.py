@@ -4,7 +4,7 @@ for the mutation run (issue 15)."""
 
 import numpy as np
 
-from jaxsoft.mc.stats import Moments, bin_counts, quantiles_from_histogram
+from jaxsoft.mc.stats import Moments, Tree, bin_counts, quantiles_from_histogram
 
 X = np.array([-5.0, -0.1, 0.0, 0.24, 0.25, 0.99, 1.0, 7.0]).reshape(8, 1, 1)
 LO, HI = np.zeros((1, 1)), np.ones((1, 1))
@@ -34,3 +34,13 @@ def test_moments_of_no_samples_are_zero_not_nan():
     np.testing.assert_array_equal(full.mean[:, 0], [2.0, 3.0])
     np.testing.assert_array_equal(full.m2[:, 0], [8.0, 8.0])
     assert empty.merge(full) is full and full.merge(empty) is full
+
+
+def test_tree_merges_each_node_with_its_sibling_as_soon_as_both_are_known():
+    tree, unit = Tree(), Moments.of(np.ones((2, 1, 1)))
+    shapes = []
+    for start in range(7):
+        tree.push(0, start, unit)
+        shapes.append([(level, first) for level, first, _ in tree.stack])
+    assert shapes[1] == [(1, 0)] and shapes[3] == [(2, 0)]
+    assert shapes[6] == [(2, 0), (1, 4), (0, 6)] and tree.total((1, 1)).n == 14
