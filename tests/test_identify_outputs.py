@@ -14,8 +14,9 @@ from test_identify_parts import TWO
 from jaxsoft import PCC, InputTable, Params, simulate
 from jaxsoft.identify import metrics, report
 from jaxsoft.identify.fit import FitResult
+from jaxsoft.identify.output_error import substeps
 from jaxsoft.identify.parameterization import FreeSet
-from jaxsoft.identify.predict import Prediction, predict
+from jaxsoft.identify.predict import Prediction, fit_state_arguments, predict, predict_one
 from jaxsoft.identify.smoothing import smoothed_states
 from jaxsoft.io import Log
 
@@ -155,3 +156,35 @@ def test_prediction_refuses_an_unknown_start_and_params_of_another_arm(moving):
         predict(ONE, moving, initial="zero")
     with pytest.raises(ValueError, match="got Params for 2 sections"):
         predict(TWO, moving, model=PCC(1))
+
+
+def test_predict_one_defaults_are_those_of_predict():
+    """`fit` predicts each log with `predict_one`: left to its defaults it gives `predict`'s
+    (at 500 Hz, where the 0.05 s smoothing window is above its 7-sample floor)."""
+    t = np.arange(251) * 0.002
+    tau = np.stack([8 + 1.5 * np.sin(2 * np.pi * 0.7 * t), 2 + 0.25 * np.sin(2 * np.pi * 1.3 * t)], axis=1)
+    q0, qd0 = jnp.asarray(MOVING_Y0[:2]), jnp.asarray(MOVING_Y0[2:])
+    traj = simulate(PCC(1), ONE, q0, qd0, InputTable(jnp.asarray(t), jnp.asarray(tau)), dt=1e-3, t1=0.5,
+                    save_every=2)  # fmt: skip
+    fast = Log(t, np.asarray(traj.q), tau, None, {"section_mass_kg": [0.4]}, "fast")
+    noise = np.array([1e-4, 1e-3])
+    n_sub, _ = substeps(PCC(1), ONE, [fast])
+    for initial in ("log", "fit"):
+        one = predict_one(PCC(1), ONE, fast, noise, n_sub, initial)
+        full = predict(ONE, fast, initial=initial, noise_std=noise)[0]
+        np.testing.assert_array_equal(one.initial_state, full.initial_state)
+        assert one.entry == full.entry
+
+
+def test_the_fitted_start_sees_the_first_fit_window_s_both_ends_included(moving):
+    noise = np.array([1e-4, 1e-3])
+    y0, tau, q, weight, dt, n_sub = fit_state_arguments(moving, noise, 3, fit_window_s=0.2)
+    assert tau.shape == (11, 2) and q.shape == (11, 2)  # t = 0, 0.02, ..., 0.2 s at 50 Hz
+    np.testing.assert_array_equal(q, moving.q[:11])
+    np.testing.assert_array_equal(tau, moving.tau[:11])
+    np.testing.assert_allclose(weight, 1.0 / noise)
+    q_s, qd_s, _ = smoothed_states(moving.q, moving.dt)
+    np.testing.assert_array_equal(y0, np.concatenate([q_s[0], qd_s[0]]))
+    assert float(dt) == pytest.approx(0.02) and n_sub == 3 and n_sub.dtype == np.int32
+    assert fit_state_arguments(moving, noise, 3, fit_window_s=10.0)[1].shape[0] == 101  # the whole log
+    assert fit_state_arguments(moving, noise, 3, fit_window_s=0.01)[1].shape[0] == 4  # at least 4

@@ -62,10 +62,9 @@ def substeps_at(model, params, states, dt, omega_dt=0.5):
     `omega_max`, `rate_max` from `jaxsoft.models.analysis.fastest_mode_and_rate` at the
     joint vectors `states` (each `(2N,)`). Returns `(n_sub, omega_max)`; raises
     `ValueError` above `MAX_SUBSTEPS`."""
-    omega = rate = 0.0
-    for q in states:
-        o, r = _probe(model, params, jnp.asarray(q))
-        omega, rate = max(omega, float(o)), max(rate, float(r))
+    probes = [_probe(model, params, jnp.asarray(q)) for q in states]
+    # np.max, not Python's max: a NaN mode (a singular mass matrix) must not be skipped.
+    omega, rate = (float(np.max(np.asarray(x))) for x in zip(*probes))
     if not (np.isfinite(omega) and np.isfinite(rate)):
         raise ValueError("the model's fastest mode is not finite at the logged states: check the parameters")
     n_sub = max(1, math.ceil(omega * dt / omega_dt), math.ceil(rate * dt / STABLE_RATE_H))
