@@ -162,3 +162,44 @@ def test_identify_command_fits_an_experiment_job(experiment, tmp_path, capsys):
     joint_only.write_text(f'logs = ["{DATA / "synthetic_pcc.csv"}"]\nfree = ["kb", "gain"]\n')
     assert cli.main(["identify", "--config", str(joint_only), "--out", str(tmp_path / "j"), "--quiet"]) == 2
     assert "experiment logs (markers) only" in capsys.readouterr().err
+
+
+def test_an_undetermined_damping_starts_at_five_percent_of_critical():
+    """Only the flagged entries change, each to damping ratio 0.05 of its joint alone:
+    c / (2 sqrt(K_ii M_ii)) = 0.05 with K the strain stiffness [ke, kb d] and M the mass
+    matrix at rest, straight."""
+    from jaxsoft.identify.observation_fit import damping_fallback
+
+    flagged = np.array([True, False, False, True])
+    out = np.asarray(damping_fallback(MODEL, TRUE, flagged).damping)
+    np.testing.assert_array_equal(out[~flagged], np.asarray(TRUE.damping)[~flagged])
+    q = jnp.concatenate([TRUE.rest_length, jnp.zeros(2)])
+    stiffness = np.concatenate([np.asarray(TRUE.ke), np.asarray(TRUE.kb * TRUE.rest_length)])
+    mass = np.diagonal(np.asarray(MODEL.mass_matrix(TRUE, q)))
+    np.testing.assert_allclose(out[flagged] / (2 * np.sqrt(stiffness * mass))[flagged], 0.05, rtol=1e-12)
+    assert damping_fallback(MODEL, TRUE, np.zeros(4, bool)) is TRUE
+
+
+SPREAD = """
+import jax, jax.numpy as jnp, numpy as np
+from jaxsoft.identify.segments import segment_placer
+place = segment_placer(3)
+start = place(jnp.array([0, 250, 500], jnp.int32))
+weight = place(jnp.ones((3, 4)), 0.0)
+print(len(jax.devices()), start.dtype, start.tolist(), weight.sum().item(), len(start.sharding.device_set))
+"""
+
+
+def test_segments_spread_over_two_devices_keep_their_types():
+    """`segment_placer` (the multiple-shooting fits' padding, one device per core under
+    `jaxsoft identify`): integer segment starts stay integer, padded weights are 0."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    done = subprocess.run(
+        [sys.executable, "-c", SPREAD], env=env, capture_output=True, text=True, check=False
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == ["2", "int32", "[0,", "250,", "500,", "500]", "12.0", "2"], done.stdout

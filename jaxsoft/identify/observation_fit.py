@@ -30,17 +30,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.actuation import effective_inputs
+from jaxsoft.actuation import Channels, effective_inputs
+from jaxsoft.experiment import actuators_from_meta, invert_experiment, load_experiment
+from jaxsoft.identify.equation_error import initialize as equation_error
 from jaxsoft.identify.gauss_newton import _value_and_jacobian, blocks_of
-from jaxsoft.identify.observation_error import ObservedRun, observed_through
+from jaxsoft.identify.observation_error import ObservedRun, observed, observed_through
 from jaxsoft.identify.observation_segments import ObservedSegments, cut_segments, initial_states, joint_log
 from jaxsoft.identify.observation_unknowns import LINEAR_FIELDS, ObservationFree
 from jaxsoft.identify.output_error import substeps_at
-from jaxsoft.identify.parameterization import FITTABLE
+from jaxsoft.identify.parameterization import FITTABLE, FreeSet
 from jaxsoft.identify.problem import Variables
+from jaxsoft.identify.segments import segment_placer
 from jaxsoft.identify.solvers import assemble, levenberg_marquardt
 from jaxsoft.identify.uncertainty import Z95, summarize
 from jaxsoft.integrate import OK
+from jaxsoft.models.pcc import PCC
+from jaxsoft.observe import Calibration
 from jaxsoft.params import Params
 
 DEFAULT_FREE = ("kb", "ke", "rest_length", "damping", "gain", "lag")
@@ -189,7 +194,7 @@ def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd
             xtol=1e-10,
             callback=callback,
         )
-    except ValueError as error:
+    except ValueError as error:  # the start's rollouts fail
         raise ValueError(f"fit_experiment: {error} (or raise n_sub)") from None
     theta = np.asarray(solution.variables.log_params)
     H, _, cost = assemble(problem, at, theta)
@@ -226,19 +231,10 @@ def spread_segments(problem):
     device count (copies of the last one, zero weight) and sharded along the segment axis,
     so each device rolls out its share (one per CPU core under `jaxsoft identify`);
     `place(states)` does the same to segment states `(S, 4N)`. On one device: unchanged."""
-    devices = jax.local_devices()
-    if len(devices) == 1:
-        return problem, jnp.asarray
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
     seg = problem.segments
-    pad = -seg.count % len(devices)
-    sharding = NamedSharding(Mesh(np.array(devices), ("segments",)), PartitionSpec("segments"))
-
-    def place(x, scale=1):
-        x = jnp.asarray(x)
-        return jax.device_put(jnp.concatenate([x, jnp.repeat(scale * x[-1:], pad, axis=0)]), sharding)
-
+    place = segment_placer(seg.count)
+    if place is None:
+        return problem, jnp.asarray
     padded = dataclasses.replace(
         seg, start=place(seg.start), t=place(seg.t), y=place(seg.y), weight=place(seg.weight, 0)
     )
@@ -275,8 +271,6 @@ def fit_observations(model, params, channels, calibration, y0, run, *, free=("kb
     """Single shooting: one rollout of the whole `run` (`ObservedRun`) from the known
     state `y0` `(4N,)` (e.g. at rest), the `free` fields fitted from their values in
     `params`, `channels`, `calibration`. **Returns:** `ObservationFit`."""
-    from jaxsoft.observe import Calibration
-
     calibration = Calibration.identity(run.u.dtype) if calibration is None else calibration
     segments = cut_segments(run, float(run.dt_u) * (run.u.shape[0] - 1), float(calibration.delay))
     problem = make_observation_problem(model, params, channels, calibration, run, segments, free, False)
@@ -340,11 +334,6 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     **Returns:** `ObservationFit`. **Raises:** `ValueError` (a `LogError` for the log)
     with what to change.
     """
-    from jaxsoft.actuation import Channels
-    from jaxsoft.experiment import actuators_from_meta, invert_experiment, load_experiment
-    from jaxsoft.models.pcc import PCC
-    from jaxsoft.observe import Calibration
-
     log = load_experiment(log) if not hasattr(log, "sensors") else log
     where = log.meta.get("_sidecar", log.source)
     if log.u is None:
@@ -367,9 +356,6 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     warnings = []
     fields = tuple(name for name in free if name in FITTABLE)
     if initialize and fields:
-        from jaxsoft.identify.equation_error import initialize as equation_error
-        from jaxsoft.identify.parameterization import FreeSet
-
         with_gains = "gain" in free
         start_damping = params.damping
         lags = LAG_GRID if "lag" in free else (1.0,)
@@ -415,9 +401,6 @@ def open_loop_observations(fit, log, model=None, noise_std=None):
     """The open-loop prediction of the whole experiment `log` by `fit`: one rollout from the
     first segment's fitted state through all of the log's inputs. **Returns:** `(observed
     (F, K), status, noise std (K,))` (noise: `noise_std`, else the sidecar's, else 1)."""
-    from jaxsoft.experiment import actuators_from_meta
-    from jaxsoft.identify.observation_error import observed
-    from jaxsoft.models.pcc import PCC
 
     model = PCC(log.n_sections) if model is None else model
     actuators, _ = actuators_from_meta(log.meta, log.n_sections, log.source)

@@ -79,18 +79,30 @@ def spread_over_devices(seg):
     its last segment (zero weight: no residual) and sharded along the segment axis, so
     the Gauss-Newton blocks run a share of the rollouts on every device; `place(y0)` does
     the same to initial states `(S, 4N)`. On one device, `seg` itself and `jnp.asarray`."""
-    devices = jax.local_devices()
-    pad = -seg.count % len(devices)
-    if len(devices) == 1:
+    place = segment_placer(seg.count)
+    if place is None:
         return seg, jnp.asarray
-    sharding = NamedSharding(Mesh(np.array(devices), ("segments",)), PartitionSpec("segments"))
-
-    def place(x, scale=1.0):
-        x = jnp.asarray(x)
-        return jax.device_put(jnp.concatenate([x, jnp.repeat(scale * x[-1:], pad, axis=0)]), sharding)
-
+    pad = -seg.count % len(jax.local_devices())
     padded = dataclasses.replace(
         seg, tau=place(seg.tau), q=place(seg.q), weight=place(seg.weight, 0.0), y0=place(seg.y0),
         log_index=seg.log_index + seg.log_index[-1:] * pad, start=seg.start + seg.start[-1:] * pad,
     )  # fmt: skip
     return padded, place
+
+
+def segment_placer(count):
+    """`place(x, scale=1.0)` for per-segment arrays `x` `(count, ...)`: padded with copies of
+    the last entry (times `scale`: 0 gives a padded weight no residual) to a multiple of the
+    local device count, and sharded along the first axis. None on one device."""
+    devices = jax.local_devices()
+    if len(devices) == 1:
+        return None
+    pad = -count % len(devices)
+    sharding = NamedSharding(Mesh(np.array(devices), ("segments",)), PartitionSpec("segments"))
+
+    def place(x, scale=1.0):
+        x = jnp.asarray(x)
+        last = (scale * x[-1:]).astype(x.dtype)  # integer arrays (segment starts) stay integer
+        return jax.device_put(jnp.concatenate([x, jnp.repeat(last, pad, axis=0)]), sharding)
+
+    return place
