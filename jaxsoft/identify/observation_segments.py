@@ -11,8 +11,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.actuation import effective_inputs
+from jaxsoft.actuation import effective_inputs, generalized_force
 from jaxsoft.identify.smoothing import smoothed_states
+from jaxsoft.io import Log
 
 
 @jax.tree_util.register_dataclass
@@ -85,8 +86,6 @@ def joint_log(log, inversion, run, channels):
     offsets through the actuators, `inputs` `(F, 2N, K)` each channel's generalized force
     at unit gain (its raw input through the lag) at the frame times: `tau + inputs @ gain`
     is the generalized force."""
-    from jaxsoft.io import Log
-
     n, k = log.n_sections, int(run.u.shape[1])
     t = np.asarray(run.t_obs, float)
     q = bridged(inversion.q, t)
@@ -118,6 +117,4 @@ def bridged(q, t):
 
 @functools.partial(jax.jit, static_argnums=0)
 def _forces(n_sections, q, u, actuators):
-    from jaxsoft.actuation import generalized_force
-
     return jax.vmap(lambda q_, u_: generalized_force(n_sections, q_, u_, actuators))(q, u)
