@@ -212,6 +212,56 @@ def test_levenberg_marquardt_keeps_a_parameter_the_data_do_not_see():
     np.testing.assert_allclose(solution.variables.log_params, [2.0, 0.7], atol=1e-6)
 
 
+def test_levenberg_marquardt_cuts_each_unknown_to_max_step():
+    """A box trust region: an unknown whose step exceeds `max_step` moves by `max_step`, the
+    others take their own step; without the limit the first step goes all the way."""
+    prob = lm_problem()
+    target = jnp.asarray([5.0, -0.3])
+    start = problem.Variables(jnp.zeros(2), prob.segments.y0)
+
+    def residual(theta, states):
+        return jnp.broadcast_to(theta - target, (states.shape[0], 2))
+
+    blocks, steps = synthetic_blocks(residual, 2), []
+    one, _ = solvers.levenberg_marquardt(prob, blocks, start, max_iter=1, max_step=1.0)
+    assert one.variables.log_params[0] == pytest.approx(1.0, abs=1e-12)  # cut back
+    assert one.variables.log_params[1] == pytest.approx(-0.3, rel=2e-3)  # its own step (lam = 1e-3)
+    free, _ = solvers.levenberg_marquardt(prob, blocks, start, max_iter=1)
+    assert free.variables.log_params[0] == pytest.approx(5.0, rel=2e-3)
+    solution, _ = solvers.levenberg_marquardt(
+        prob, blocks, start, max_iter=20, max_step=1.0, callback=lambda *a: steps.append(a[3])
+    )
+    np.testing.assert_allclose(solution.variables.log_params, target, atol=1e-6)
+    assert max(steps) == pytest.approx(1.0, abs=1e-12) and steps[:4] == pytest.approx([1.0] * 4)
+
+
+def test_a_rejected_step_raises_a_tiny_marquardt_damping_at_once():
+    """From lam = 1e-10 Rosenbrock's first Gauss-Newton steps fail up to lam = 1e-2: the
+    trials are 1e-10, then `REJECTED_LAMBDA` = 1e-6 and each decade to 1e-2, not all eight
+    decades one by one."""
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
+    blocks, calls = synthetic_blocks(rosenbrock, 2), []
+
+    def counted(theta, states):
+        calls.append(theta)
+        return blocks(theta, states)
+
+    solution, _ = solvers.levenberg_marquardt(prob, counted, start, max_iter=1, lam=1e-10)
+    assert solution.iterations == 1 and len(solution.history) == 2
+    assert len(calls) == 1 + 6  # the start, then trials at 1e-10, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2
+
+
+def test_a_fit_in_float32_says_so():
+    assert gauss_newton.precision_warnings() == []  # the tests run in float64
+    jax.config.update("jax_enable_x64", False)
+    try:
+        (warning,) = gauss_newton.precision_warnings()
+    finally:
+        jax.config.update("jax_enable_x64", True)
+    assert "float32" in warning and "jax.config.update('jax_enable_x64', True)" in warning
+
+
 def test_forward_differences_keep_their_accuracy_in_float32():
     """The step is not below sqrt(eps) of the dtype: in float32 a 1e-6 step is ~8 ulps."""
     from jaxsoft.identify.gauss_newton import _value_and_jacobian

@@ -259,7 +259,7 @@ def fit(
         timings["predict"] = time.perf_counter() - clock
     timings["total"] = time.perf_counter() - begin
     solution = refined.solution
-    warnings = checks + start_warnings + refined.warnings + stats.warnings
+    warnings = gauss_newton.precision_warnings() + checks + start_warnings + refined.warnings + stats.warnings
     placeholders = placeholder_fields(logs, problem.free, fixed)
     for name in placeholders:
         warnings.append(

@@ -21,6 +21,20 @@ from jaxsoft.identify.problem import robust_cost, robust_weight, segment_residua
 FD_STEP = 1e-6  # forward differences: relative step (theta is log-space, so relative too)
 
 
+def precision_warnings():
+    """`[warning]` when JAX computes in float32 (`jax_enable_x64` off), else `[]`: the
+    forward-difference Jacobians then carry about 1e-4 relative error, so a fit can stop
+    short of the minimum and its intervals are approximate (`jaxsoft identify` runs in
+    float64)."""
+    if jax.config.jax_enable_x64:
+        return []
+    warning = (
+        "fitted in float32 (jax_enable_x64 is off): the minimum and intervals are approximate; call "
+        "jax.config.update('jax_enable_x64', True) before the fit"
+    )
+    return [warning]
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class NormalEquations:

@@ -33,7 +33,7 @@ import numpy as np
 from jaxsoft.actuation import Channels, effective_inputs
 from jaxsoft.experiment import actuators_from_meta, invert_experiment, load_experiment
 from jaxsoft.identify.equation_error import initialize as equation_error
-from jaxsoft.identify.gauss_newton import _value_and_jacobian, blocks_of
+from jaxsoft.identify.gauss_newton import _value_and_jacobian, blocks_of, precision_warnings
 from jaxsoft.identify.observation_error import ObservedRun, observed, observed_through
 from jaxsoft.identify.observation_segments import ObservedSegments, cut_segments, initial_states, joint_log
 from jaxsoft.identify.observation_unknowns import LINEAR_FIELDS, ObservationFree
@@ -41,7 +41,7 @@ from jaxsoft.identify.output_error import substeps_at
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet
 from jaxsoft.identify.problem import Variables
 from jaxsoft.identify.segments import segment_placer
-from jaxsoft.identify.solvers import assemble, levenberg_marquardt
+from jaxsoft.identify.solvers import MAX_LOG_STEP, assemble, levenberg_marquardt
 from jaxsoft.identify.uncertainty import Z95, summarize
 from jaxsoft.integrate import OK
 from jaxsoft.models.pcc import PCC
@@ -192,6 +192,7 @@ def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd
             max_iter=max_iter,
             ftol=ftol,
             xtol=1e-10,
+            max_step=np.where(problem.free.linear(), np.inf, MAX_LOG_STEP),
             callback=callback,
         )
     except ValueError as error:  # the start's rollouts fail
@@ -394,7 +395,8 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     )
     theta = problem.free.pack(params, channels, calibration)
     fit = solve(problem, theta, states, n_sub=n_sub, max_iter=max_iter, ftol=ftol, callback=callback)
-    return dataclasses.replace(fit, warnings=warnings + fit.warnings, start=params)
+    warnings = precision_warnings() + warnings + fit.warnings
+    return dataclasses.replace(fit, warnings=warnings, start=params)
 
 
 def open_loop_observations(fit, log, model=None, noise_std=None):

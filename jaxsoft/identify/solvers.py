@@ -20,6 +20,15 @@ import numpy as np
 
 from jaxsoft.identify.problem import Variables, loss, prior_residuals
 
+# The largest change of a logarithm in one Levenberg-Marquardt trial (a factor e): the data
+# hardly see some unknowns (a damping below the modes it acts on), and an unlimited
+# Gauss-Newton step sends those to a bound, where the rollout fails or the unknown is lost.
+MAX_LOG_STEP = 1.0
+# A rejected trial raises the Marquardt damping to at least this: below it the step hardly
+# changes where the Gauss-Newton model is good, so climbing back a decade at a time from a
+# tiny damping would cost one rejected trial (a full evaluation) per decade.
+REJECTED_LAMBDA = 1e-6
+
 
 @dataclasses.dataclass
 class Solution:
@@ -74,16 +83,20 @@ def _failed_start():
 
 
 def levenberg_marquardt(
-    problem, blocks, start, *, max_iter=40, ftol=1e-7, xtol=1e-7, lam=1e-3, callback=None
+    problem, blocks, start, *, max_iter=40, ftol=1e-7, xtol=1e-7, lam=1e-3, max_step=None, callback=None
 ):
     """Minimise `problem`'s cost from `start` (`Variables`) with the Gauss-Newton blocks
     `blocks(log_params, states) -> NormalEquations` (`gauss_newton.evaluator`).
 
-    Marquardt's scaling (`H + lam diag(H)`), lam x10 on a rejected step (a failed
-    rollout counts as rejected), /10 on an accepted one. Each trial point is evaluated
-    with its Jacobian (an accepted trial, the usual case, needs no second evaluation).
-    Stops when the relative cost decrease falls below `ftol`, the step below `xtol`, or
-    after `max_iter`; `callback(iteration, cost, lam, step)` after each accepted step.
+    Marquardt's scaling (`H + lam diag(H)`): lam x10 (to at least `REJECTED_LAMBDA`) on a
+    rejected step (a failed rollout counts as rejected), /10 on an accepted one. Each trial
+    point is evaluated with its Jacobian (an accepted trial, the usual case, needs no second
+    evaluation). `max_step` (scalar or `(P,)`, default none): the largest change of each
+    parameter unknown in one trial; a longer step is cut back entry by entry (a box trust
+    region), so an unknown the data hardly see is not flung across its range by a tiny
+    gradient (`MAX_LOG_STEP` for logarithms). Stops when the relative cost decrease falls
+    below `ftol`, the step below `xtol`, or after `max_iter`; `callback(iteration, cost,
+    lam, step)` after each accepted step.
 
     **Returns:** `(Solution, NormalEquations at the solution)`.
     """
@@ -98,20 +111,21 @@ def levenberg_marquardt(
     history = [cost]
     converged, message = False, "reached max_iter"
     lower, upper = np.asarray(problem.lower), np.asarray(problem.upper)
+    reach = np.broadcast_to(np.inf if max_step is None else np.asarray(max_step, float), (P,))
     iteration = 0
     for iteration in range(1, max_iter + 1):
         diag = np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300))
         accepted = False
         while lam < 1e12:
             step = -np.linalg.solve(H + lam * np.diag(diag), g)
-            theta_new = np.clip(theta + step[:P], lower, upper)
+            theta_new = np.clip(theta + np.clip(step[:P], -reach, reach), lower, upper)
             y0_new = y0 + step[P:].reshape(y0.shape) if problem.free_states else y0
             trial = blocks(theta_new, y0_new)
             H_new, g_new, cost_new = assemble(problem, trial, theta_new)
             if np.isfinite(cost_new) and cost_new < cost and np.all(np.isfinite(H_new)):
                 accepted = True
                 break
-            lam *= 10.0
+            lam = max(lam * 10.0, REJECTED_LAMBDA)
         if not accepted:
             converged, message = True, "no step decreases the cost (at a minimum to working precision)"
             break
