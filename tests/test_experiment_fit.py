@@ -131,6 +131,8 @@ def test_bad_requests_say_what_to_give(experiment):
         fit_experiment(log, start=off_start(), free=("kb", "stiffness"))
     with pytest.raises(ValueError, match="has no inputs"):
         fit_experiment(dataclasses.replace(log, u=None, t_u=None), start=off_start())
+    with pytest.raises(ValueError, match="jacobian must be 'fd' or 'jvp', got 'exact'"):
+        fit_experiment(log, start=off_start(), jacobian="exact")
 
 
 def test_identify_command_fits_an_experiment_job(experiment, tmp_path, capsys):

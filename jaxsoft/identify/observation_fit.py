@@ -32,12 +32,13 @@ import numpy as np
 
 from jaxsoft.actuation import Channels, effective_inputs
 from jaxsoft.experiment import actuators_from_meta, invert_experiment, load_experiment
+from jaxsoft.identify.compile_ahead import CompileAhead
 from jaxsoft.identify.equation_error import initialize as equation_error
 from jaxsoft.identify.gauss_newton import _value_and_jacobian, blocks_of, precision_warnings
 from jaxsoft.identify.observation_error import ObservedRun, observed, observed_through
 from jaxsoft.identify.observation_segments import ObservedSegments, cut_segments, initial_states, joint_log
 from jaxsoft.identify.observation_unknowns import LINEAR_FIELDS, ObservationFree
-from jaxsoft.identify.output_error import substeps_at
+from jaxsoft.identify.output_error import _probe, substeps_at
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet
 from jaxsoft.identify.problem import Variables
 from jaxsoft.identify.segments import segment_placer
@@ -318,7 +319,7 @@ def damping_fallback(model, params, undetermined, ratio=FALLBACK_DAMPING_RATIO):
 
 def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=None, calibration=None,
                    segment_s=0.5, n_sub=None, max_iter=40, ftol=1e-6, noise_std=None, bounds=None,
-                   initialize=True, window_s=0.05, callback=None):  # fmt: skip
+                   initialize=True, window_s=0.05, jacobian="fd", callback=None):  # fmt: skip
     """Fit an experiment log by multiple shooting in observation space (module docstring).
 
     **Arguments:** `log`: an `ExperimentLog` or its path (markers or a pose and raw
@@ -330,7 +331,10 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     fastest mode at the start); `bounds` `{name: (low, high)}` SI; `noise_std` `(K,)`
     (default: the sidecar's); `initialize`: refine the free `Params` fields' start by the
     equation error on the inverted joints (`joint_log`, at the start's channels);
-    `callback(iteration, cost, lam, step)`.
+    `jacobian` `"fd"` (forward differences) or `"jvp"` (forward mode);
+    `callback(iteration, cost, lam, step)`. The Gauss-Newton blocks and the fastest-mode
+    probe compile in background threads while the markers are inverted and the start is
+    estimated.
 
     **Returns:** `ObservationFit`. **Raises:** `ValueError` (a `LogError` for the log)
     with what to change.
@@ -351,8 +355,52 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     if "lag" in free:
         channels = dataclasses.replace(channels, lag=jnp.where(channels.lag > 0, channels.lag, LAG_START_S))
     calibration = Calibration.identity() if calibration is None else calibration
+    if jacobian not in ("fd", "jvp"):
+        raise ValueError(f"fit_experiment: jacobian must be 'fd' or 'jvp', got {jacobian!r}")
     params = start_params(log, start)
     run = ObservedRun.of(log, actuators, noise_std)
+    segments = cut_segments(run, segment_s, float(calibration.delay))
+    with CompileAhead() as ahead:
+        # The start's problem has the shapes of the one solved: its programs compile meanwhile.
+        provisional = make_observation_problem(
+            model, params, channels, calibration, run, segments, free, True, bounds
+        )
+        compile_ahead(ahead, provisional, jacobian, probe=n_sub is None)
+        params, channels, warnings, states = _start(
+            log, model, run, segments, params, channels, free, initialize, window_s
+        )
+        if n_sub is None:
+            ahead.wait("probe")
+            n_sub, _ = substeps_at(model, params, states[:, : 2 * model.n_sections], float(run.dt_u))
+        problem = make_observation_problem(
+            model, params, channels, calibration, run, segments, free, True, bounds
+        )
+        theta = problem.free.pack(params, channels, calibration)
+        ahead.wait("blocks")
+        fit = solve(problem, theta, states, n_sub=n_sub, max_iter=max_iter, ftol=ftol, jacobian=jacobian,
+                    callback=callback)  # fmt: skip
+    warnings = precision_warnings() + warnings + fit.warnings
+    return dataclasses.replace(fit, warnings=warnings, start=params)
+
+
+def compile_ahead(ahead, problem, jacobian, probe=True):
+    """Submit to `ahead` (`CompileAhead`) the compilations `solve` and `substeps_at` will
+    need for `problem`'s shapes: the Gauss-Newton blocks (`"blocks"`) and, if `probe`, the
+    fastest-mode probe (`"probe"`)."""
+    spread, place = spread_segments(problem)
+    theta = jax.ShapeDtypeStruct((problem.free.size,), jnp.result_type(float))
+    states = place(np.zeros((problem.segments.count, 4 * problem.model.n_sections)))
+    ahead.submit("blocks", normal_equations, spread, jacobian, theta, states, np.int32(1))
+    if probe:
+        params = jax.eval_shape(lambda p: p, problem.params)
+        q = jax.ShapeDtypeStruct((2 * problem.model.n_sections,), jnp.result_type(float))
+        ahead.submit("probe", _probe, problem.model, params, q)
+
+
+def _start(log, model, run, segments, params, channels, free, initialize, window_s):
+    """`(params, channels, warnings, states)`: the start of `fit_experiment` from the
+    inverted markers (the equation error at `LAG_GRID`, the damping fallback) and the
+    segments' start states `(S, 4N)`."""
     inversion, _ = invert_experiment(log, model)
     warnings = []
     fields = tuple(name for name in free if name in FITTABLE)
@@ -386,17 +434,8 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
             warnings = [w for w in warnings if not w.startswith("equation error: damping")] + [note]
         if with_gains:
             channels = dataclasses.replace(channels, gain=jnp.asarray(estimate.gains))
-    segments = cut_segments(run, segment_s, float(calibration.delay))
     states = initial_states(inversion.q, run.t_obs, segments, float(run.dt_u), window_s)
-    if n_sub is None:
-        n_sub, _ = substeps_at(model, params, states[:, : 2 * model.n_sections], float(run.dt_u))
-    problem = make_observation_problem(
-        model, params, channels, calibration, run, segments, free, True, bounds
-    )
-    theta = problem.free.pack(params, channels, calibration)
-    fit = solve(problem, theta, states, n_sub=n_sub, max_iter=max_iter, ftol=ftol, callback=callback)
-    warnings = precision_warnings() + warnings + fit.warnings
-    return dataclasses.replace(fit, warnings=warnings, start=params)
+    return params, channels, warnings, states
 
 
 def open_loop_observations(fit, log, model=None, noise_std=None):
