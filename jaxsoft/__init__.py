@@ -34,7 +34,9 @@ from jaxsoft.observe import Pose as Pose
 from jaxsoft.observe import observe as observe
 from jaxsoft.inversion import invert_markers as invert_markers
 from jaxsoft.actuation import Actuation as Actuation
+from jaxsoft.actuation import AxialForce as AxialForce
 from jaxsoft.actuation import Chamber as Chamber
+from jaxsoft.actuation import Couple as Couple
 from jaxsoft.actuation import Channels as Channels
 from jaxsoft.actuation import Tendon as Tendon
 from jaxsoft.experiment import load_experiment as load_experiment

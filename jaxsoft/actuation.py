@@ -9,7 +9,12 @@ Actuators (one or more input channels each; pytrees: static routing, array value
   `tau = -(dl/dq)^T T` with the tendon length `l(q) = sum_{i <= last} d_i (1 - offset kappa_i)`;
 - `Chamber(offset, area, first_section, last_section)`: 1 channel, the pressure p (Pa) of
   a chamber of effective area `area` m^2 at `offset` along sections first..last;
-  `tau = +(dl_c/dq)^T p area`, `l_c` its length (the same formula over its sections).
+  `tau = +(dl_c/dq)^T p area`, `l_c` its length (the same formula over its sections);
+- `AxialForce(first_section, last_section)`: 1 channel, a uniform active tension f (N)
+  along sections first..last (their total length is what it works on): `tau_d = f` there;
+- `Couple(first_section, last_section)`: 1 channel, a couple M (N m) at the end of
+  `last_section` and its opposite at the start of `first_section` (the work is M times the
+  tangent-angle change over them, `sum d_i kappa_i`): `tau = M [kappa_i, d_i]` there.
 
 Derivation and conventions: `docs/actuation.md`. Per channel (`Channels`): a constant gain
 and offset, and a first-order lag `tau_c x' = u - x` (time constant `lag` s, 0: none),
@@ -84,6 +89,47 @@ class Chamber:
         return grad * self.area * u[0]
 
 
+def _on(n_sections, first_section, last_section):
+    sections = jnp.arange(n_sections)
+    return (sections >= first_section) & (sections <= last_section)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class AxialForce:
+    """A uniform tension along sections `first_section..last_section` (0-based), the
+    divergence of an active axial stress; input: the tension f, N (> 0 stretches)."""
+
+    first_section: int = dataclasses.field(metadata={"static": True})
+    last_section: int = dataclasses.field(metadata={"static": True})
+
+    def channels(self, n_sections):
+        return 1
+
+    def force(self, n_sections, q, u):
+        on = _on(n_sections, self.first_section, self.last_section)
+        return jnp.concatenate([jnp.where(on, u[0], 0.0), jnp.zeros(n_sections, q.dtype)])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Couple:
+    """A couple M at the end of `last_section` and -M at the start of `first_section`
+    (0-based); input: M, N m (> 0 bends toward positive curvature). Its work is M times the
+    tangent-angle change `sum_i d_i kappa_i` over those sections."""
+
+    first_section: int = dataclasses.field(metadata={"static": True})
+    last_section: int = dataclasses.field(metadata={"static": True})
+
+    def channels(self, n_sections):
+        return 1
+
+    def force(self, n_sections, q, u):
+        on = _on(n_sections, self.first_section, self.last_section)
+        d, kappa = q[:n_sections], q[n_sections:]
+        return jnp.concatenate([jnp.where(on, kappa, 0.0), jnp.where(on, d, 0.0)]) * u[0]
+
+
 def check_actuators(actuators, n_sections, where=""):
     """Raise `ValueError` for an actuator routed through a section the arm does not have."""
     for k, actuator in enumerate(actuators, start=1):
@@ -96,8 +142,10 @@ def check_actuators(actuators, n_sections, where=""):
                     f"{where}actuator {k} ({type(actuator).__name__}) is routed through section {i + 1}, "
                     f"but the arm has {n_sections} sections"
                 )
-        if isinstance(actuator, Chamber) and actuator.first_section > actuator.last_section:
-            raise ValueError(f"{where}actuator {k} (Chamber): first section after its last section")
+        if hasattr(actuator, "first_section") and actuator.first_section > actuator.last_section:
+            raise ValueError(
+                f"{where}actuator {k} ({type(actuator).__name__}): first section after its last section"
+            )
 
 
 def input_channels(actuators, n_sections):

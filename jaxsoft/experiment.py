@@ -37,14 +37,14 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.actuation import Chamber, Channels, Tendon, check_actuators
+from jaxsoft.actuation import AxialForce, Chamber, Channels, Couple, Tendon, check_actuators
 from jaxsoft.inversion import invert_markers, reprojection_rmse
 from jaxsoft.io import SAMPLING_TOLERANCE, LogError, _read_sidecar, sidecar_path, write_atomic, write_json
 from jaxsoft.models.pcc import PCC
 from jaxsoft.observe import Markers, Pose, observation_names
 
 # Input units understood, with their factor to SI (N for forces and tensions, Pa for pressures).
-INPUT_UNITS = {"N": 1.0, "Pa": 1.0, "kPa": 1e3, "bar": 1e5}
+INPUT_UNITS = {"N": 1.0, "Pa": 1.0, "kPa": 1e3, "bar": 1e5, "N m": 1.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -257,7 +257,9 @@ def sensors_from_meta(meta, n_sections, where):
 def actuators_from_meta(meta, n_sections, where):
     """`(actuators, channels)` of the sidecar's `inputs` (one actuator per channel):
     `{"actuator": {"kind": "tendon", "offset_m": r, "last_section": i}}` or
-    `{"actuator": {"kind": "chamber", "offset_m": r, "area_m2": A, "sections": [a, b]}}`
+    `{"actuator": {"kind": "chamber", "offset_m": r, "area_m2": A, "sections": [a, b]}}`,
+    `{"actuator": {"kind": "axial", "sections": [a, b]}}` (a tension, N) or
+    `{"actuator": {"kind": "couple", "sections": [a, b]}}` (a couple, N m)
     (sections 1-based), with optional `"gain"`, `"offset"` (in SI units of the actuator),
     `"lag_s"` per channel. `LogError` for a kind not understood, a missing key or a
     section the arm does not have."""
@@ -265,7 +267,9 @@ def actuators_from_meta(meta, n_sections, where):
     for j, entry in enumerate(meta.get("inputs", []), start=1):
         spec = entry.get("actuator") if isinstance(entry, dict) else None
         if not isinstance(spec, dict):
-            raise LogError(f"{where}: input u{j} names no actuator (a table with kind tendon or chamber)")
+            raise LogError(
+                f"{where}: input u{j} names no actuator (a table with kind tendon, chamber, axial or couple)"
+            )
         kind = spec.get("kind")
         try:
             if kind == "tendon":
@@ -277,9 +281,12 @@ def actuators_from_meta(meta, n_sections, where):
                         jnp.asarray(float(spec["offset_m"])), jnp.asarray(float(spec["area_m2"])), first, last
                     )
                 )
+            elif kind in ("axial", "couple"):
+                first, last = (int(i) - 1 for i in spec["sections"])
+                actuators.append((AxialForce if kind == "axial" else Couple)(first, last))
             else:
                 raise LogError(
-                    f"{where}: input u{j}: actuator kind {kind!r} not understood (tendon, chamber)"
+                    f"{where}: input u{j}: actuator kind {kind!r} not understood (tendon, chamber, axial, couple)"
                 )
         except KeyError as error:
             raise LogError(f"{where}: input u{j}: the {kind} actuator needs {error.args[0]!r}") from None

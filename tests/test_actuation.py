@@ -17,8 +17,10 @@ from scipy.integrate import solve_ivp
 import jaxsoft
 from jaxsoft.actuation import (
     Actuation,
+    AxialForce,
     Chamber,
     Channels,
+    Couple,
     GeneralizedForces,
     Tendon,
     check_actuators,
@@ -94,6 +96,40 @@ def test_tendon_bends_the_arm_to_its_static_equilibrium():
     np.testing.assert_allclose(np.asarray(traj.tau[-1]), [-(1 - r * kappa) * T, r * d * T], rtol=1e-12)
 
 
+def test_couple_and_axial_force_do_the_work_of_their_angle_and_length():
+    """A couple's generalized force is M times the gradient of the tangent-angle change over
+    its sections (the angles from the observation model, differentiated by autodiff); an
+    axial tension's is f on the lengths of its sections, nothing elsewhere."""
+    q = jnp.array([0.3, 0.35, 0.4, 1.5, -2.0, 3.0])
+
+    def turn(q):  # tangent angle at the end of section 3 minus at the start of section 2
+        poses = point_poses(MODEL, q, (1, 2), jnp.array([0.0, 1.0]), jnp.zeros((2, 2)))
+        return poses[1, 2] - poses[0, 2]
+
+    tau = generalized_force(3, q, jnp.array([0.7, 40.0]), (Couple(1, 2), AxialForce(0, 1)))
+    expected = 0.7 * np.asarray(jax.grad(turn)(q)) + 40.0 * np.array([1.0, 1.0, 0, 0, 0, 0])
+    np.testing.assert_allclose(np.asarray(tau), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_a_couple_bends_a_section_to_m_over_kb_and_a_tension_stretches_it_by_f_over_ke():
+    """One section, no gravity: the classic beam results `kappa = M / kb` (a pure couple
+    bends at constant curvature) and, from the extension equation with the bending energy's
+    share, `ke (d - d*) = f + M kappa - kb kappa^2 / 2`."""
+    model = jaxsoft.PCC(n_sections=1)
+    params = jaxsoft.Params(
+        mass=[0.1], kb=[0.05], ke=[200.0], rest_length=[0.3], damping=[20.0, 0.005], gravity=0.0
+    )
+    M, f = 0.1, 3.0
+    actuation = Actuation.of(
+        1, (Couple(0, 0), AxialForce(0, 0)), jnp.tile(jnp.array([M, f]), (2, 1)), dt=10.0
+    )
+    traj = jaxsoft.simulate(model, params, jnp.array([0.3, 0.0]), jnp.zeros(2), actuation, dt=1e-3, t1=8.0,
+                            save_every=8000)  # fmt: skip
+    d, kappa = np.asarray(traj.q[-1])
+    np.testing.assert_allclose(kappa, M / 0.05, rtol=1e-6)
+    np.testing.assert_allclose(200.0 * (d - 0.3), f + M * kappa - 0.5 * 0.05 * kappa**2, rtol=1e-6)
+
+
 def test_lag_is_exact_on_a_ramp_and_the_identity_at_zero():
     dt, lag = 0.002, 0.03
     t = np.arange(200) * dt
@@ -132,6 +168,10 @@ def test_gain_offset_and_generalized_forces():
 
 
 def test_routing_errors():
+    with pytest.raises(ValueError, match=r"actuator 1 \(Couple\): first section after its last section"):
+        check_actuators((Couple(2, 1),), 3)
+    with pytest.raises(ValueError, match=r"actuator 1 \(AxialForce\) is routed through section 4"):
+        check_actuators((AxialForce(0, 3),), 3)
     with pytest.raises(
         ValueError, match=r"actuator 2 \(Tendon\) is routed through section 4, but the arm has 3"
     ):

@@ -128,6 +128,17 @@ def edit(meta, **changes):
             ),
             r"input u2: the tendon actuator needs 'last_section'",
         ),
+        (
+            edit(META, inputs=[META["inputs"][0], {"unit": "N m", "actuator": {"kind": "couple"}}]),
+            r"input u2: the couple actuator needs 'sections'",
+        ),
+        (
+            edit(
+                META,
+                inputs=[META["inputs"][0], {"unit": "N", "actuator": {"kind": "axial", "sections": [2, 4]}}],
+            ),
+            r"input u2 \(AxialForce\) is routed through section 4, but the arm has 3 sections",
+        ),
     ],
 )
 def test_bad_sidecars_are_refused(tmp_path, meta, message):
@@ -137,6 +148,19 @@ def test_bad_sidecars_are_refused(tmp_path, meta, message):
     with pytest.raises(LogError, match=message) as error:
         load_experiment(path)
     assert "arm.json" in str(error.value)
+
+
+def test_couples_and_axial_tensions_read_in_newton_metres_and_newtons(tmp_path):
+    """A Cosserat-style actuation: a couple (N m) over sections 1-3 and a tension over 2."""
+    inputs = [
+        {"unit": "N m", "actuator": {"kind": "couple", "sections": [1, 3]}},
+        {"unit": "N", "actuator": {"kind": "axial", "sections": [2, 2]}},
+    ]
+    path, _, _ = write(tmp_path, meta=edit(META, inputs=inputs))
+    log = load_experiment(path)
+    actuators, _ = actuators_from_meta(log.meta, 3, "test")
+    assert actuators == (jaxsoft.Couple(0, 2), jaxsoft.AxialForce(1, 1))
+    np.testing.assert_array_equal(log.u[:, 1], 20.0)  # SI as written: no unit factor
 
 
 def test_bad_samples_are_refused_naming_file_column_and_sample(tmp_path):
