@@ -59,6 +59,10 @@ F_SCALE = np.array([500.0, 300.0, 150.0])
 M_SCALE = np.array([3.0, 1.5, 0.6])
 # Held couples of `decay` (N m): about straight against gravity, so the release swings ~1 1/m.
 DECAY_COUPLE = np.array([4.5, 2.25, 0.9])
+# `--markers`: node positions at these rest arc lengths (the sections' middles and ends), m,
+# with this noise: enough markers for a 6-section PCC fit (one per section).
+MARKER_ARC_M = (0.175, 0.35, 0.525, 0.7, 0.9, 1.1)
+MARKER_NOISE_M = 1e-3
 
 
 def load_recipe(path=RECIPE):
@@ -249,7 +253,8 @@ def measure(rod, counts):
 def simulate(recipe, t, force, couple, dt=DT_S, settle=True, progress=None):
     """Run the rod through sampled inputs `force`, `couple` `(T, N)` (linear in between).
 
-    **Returns:** `(d (T, N), kappa (T, N))` noise-free, m and 1/m.
+    **Returns:** `(d (T, N), kappa (T, N), xz (T, 2, nodes))` noise-free, m and 1/m, and
+    the node positions (x, z) m.
     """
     import elastica as ea
 
@@ -305,20 +310,24 @@ def simulate(recipe, t, force, couple, dt=DT_S, settle=True, progress=None):
         rod.velocity_collection[:] = 0.0
         rod.omega_collection[:] = 0.0
     d, kappa = np.zeros((t.size, counts.size)), np.zeros((t.size, counts.size))
+    xz = np.zeros((t.size, 2, N_ELEMENTS + 1))
     d[0], kappa[0] = measure(rod, counts)
+    xz[0] = rod.position_collection[[0, 2]]
     for k in range(1, t.size):
         for _ in range(steps_per_sample):
             time = stepper.step(sim, time, dt)
         d[k], kappa[k] = measure(rod, counts)
+        xz[k] = rod.position_collection[[0, 2]]
         if not np.all(np.isfinite(d[k])):
             raise FloatingPointError(f"the rod simulation diverged at t = {t[k]:.3f} s")
         if progress and k % round(1.0 / sample_dt) == 0:
             progress(f"t = {t[k]:.1f} s")
-    return d, kappa
+    return d, kappa, xz
 
 
 def make_log(recipe, program, duration=10.0, seed=0, progress=None):
-    """Simulate one program. **Returns:** `(t, q_noisy (T, 2N), tau (T, 2N), q_clean, seconds)`."""
+    """Simulate one program. **Returns:** `(t, q_noisy (T, 2N), tau (T, 2N), q_clean, seconds,
+    markers)`, `markers` `(t, y (T, 2 M) noisy, u (T, 2N) = [f, M])` of `MARKER_ARC_M`."""
     if program == "chirp":
         t, force, couple = inputs_from_log(HERE / "cosserat_rod_chirp.csv")
         keep = t <= duration + 1e-9
@@ -327,7 +336,7 @@ def make_log(recipe, program, duration=10.0, seed=0, progress=None):
         t = np.arange(round(duration * RATE_HZ) + 1) / RATE_HZ
         force, couple = program_inputs(program, t, seed)
     start = clock.perf_counter()
-    d, kappa = simulate(recipe, t, force, couple, settle=program != "sag", progress=progress)
+    d, kappa, xz = simulate(recipe, t, force, couple, settle=program != "sag", progress=progress)
     seconds = clock.perf_counter() - start
     noise = recipe["measurement_noise"]
     rng = np.random.default_rng([seed, PROGRAMS.index(program)])
@@ -335,7 +344,43 @@ def make_log(recipe, program, duration=10.0, seed=0, progress=None):
     sigma = np.repeat([noise["d_std_m"], noise["kappa_std_per_m"]], d.shape[1])
     q = q_clean + rng.normal(size=q_clean.shape) * sigma
     tau = np.concatenate([force + couple * kappa, couple * d], axis=1)
-    return t, q, tau, q_clean, seconds
+    nodes = np.round(np.asarray(MARKER_ARC_M) / np.sum(recipe["rod"]["rest_lengths_m"]) * N_ELEMENTS).astype(
+        int
+    )
+    y = xz[:, :, nodes].transpose(0, 2, 1).reshape(t.size, -1)  # m1_x, m1_z, m2_x, ...
+    y = y + np.random.default_rng([seed, PROGRAMS.index(program), 1]).normal(size=y.shape) * MARKER_NOISE_M
+    return t, q, tau, q_clean, seconds, (t, y, np.concatenate([force, couple], axis=1))
+
+
+def marker_sidecar(meta, split=1):
+    """The experiment sidecar of a marker log (`jaxsoft.experiment`) from the q log's
+    sidecar `meta`: markers at `MARKER_ARC_M`, inputs the axial tension and the couple of
+    each rod section (N, N m) as raw channels; `split` PCC sections per rod section (2: a
+    6-section model of the 3-section rod, its inputs over the section pairs)."""
+    n = int(meta["n_sections"])
+    lengths = np.repeat(np.asarray(meta["rod"]["rest_lengths_m"]) / split, split).tolist()
+    masses = np.repeat(np.asarray(meta["section_mass_kg"]) / split, split).tolist()
+    spans = [[split * i + 1, split * (i + 1)] for i in range(n)]
+    keep = (
+        "description",
+        "gravity_m_s2",
+        "frame",
+        "rod",
+        "expected_pcc_stiffness_from_rod_theory",
+        "damping",
+    )
+    return {key: meta[key] for key in keep if key in meta} | {
+        "n_sections": n * split,
+        "section_mass_kg": masses,
+        "section_lengths_m": lengths,
+        "markers": [{"arc_length_m": s} for s in MARKER_ARC_M],
+        "marker_noise_m": MARKER_NOISE_M,
+        "inputs": [{"unit": "N", "actuator": {"kind": "axial", "sections": span}} for span in spans]
+        + [{"unit": "N m", "actuator": {"kind": "couple", "sections": span}} for span in spans],
+        "generator": dict(
+            meta.get("generator", {}), markers="node positions at the markers' rest arc lengths"
+        ),
+    }
 
 
 DESCRIPTIONS = {
@@ -396,6 +441,11 @@ def main(argv=None):
     parser.add_argument("--duration", type=float, default=10.0, help="log length, s (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the inputs and the noise (default 0)")
     parser.add_argument("--force", action="store_true", help="overwrite existing logs")
+    parser.add_argument(
+        "--markers", action="store_true",
+        help="also write <name>_markers.csv: an experiment log of marker positions (MARKER_ARC_M, 1 mm noise) "
+        "and the raw inputs, with sidecars for 3 PCC sections (.json) and 6 (_pcc6.json)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     recipe = load_recipe()
     out = Path(args.out)
@@ -404,15 +454,30 @@ def main(argv=None):
         path = out / f"cosserat_rod_{program}.csv"
         if path.exists() and not args.force:
             raise SystemExit(f"{path} exists (use --force to overwrite)")
-        t, q, tau, _, seconds = make_log(
+        t, q, tau, _, seconds, markers = make_log(
             recipe,
             program,
             args.duration,
             args.seed,
             progress=lambda m, p=program: print(f"{p}: {m}", file=sys.stderr),
         )
-        write(path, t, q, tau, sidecar(recipe, program, args.duration, args.seed, seconds), force=args.force)
+        meta = sidecar(recipe, program, args.duration, args.seed, seconds)
+        write(path, t, q, tau, meta, force=args.force)
         print(f"{path}: {t.size} samples, simulated in {seconds:.0f} s")
+        if args.markers:
+            write_markers(path.with_name(f"{path.stem}_markers.csv"), markers, meta, force=args.force)
+
+
+def write_markers(path, markers, meta, force=False):
+    """The marker log at `path` (`jaxsoft.experiment.write_experiment`, inputs in the same
+    CSV) with its 3-section sidecar, and the 6-section sidecar `<stem>_pcc6.json`."""
+    from jaxsoft.experiment import write_experiment
+    from jaxsoft.io import write_json
+
+    t, y, u = markers
+    write_experiment(path, t, y, marker_sidecar(meta), u=u, force=force)
+    write_json(path.with_name(f"{path.stem}_pcc6.json"), marker_sidecar(meta, split=2), force=force)
+    print(f"{path}: {len(MARKER_ARC_M)} markers, {u.shape[1]} inputs")
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ from jaxsoft.actuation import AxialForce, Chamber, Channels, Couple, Tendon, che
 from jaxsoft.inversion import invert_markers, reprojection_rmse
 from jaxsoft.io import SAMPLING_TOLERANCE, LogError, _read_sidecar, sidecar_path, write_atomic, write_json
 from jaxsoft.models.pcc import PCC
-from jaxsoft.observe import Markers, Pose, observation_names
+from jaxsoft.observe import ARC_ROUNDING, Markers, Pose, observation_names
 
 # Input units understood, with their factor to SI (N for forces and tensions, Pa for pressures).
 INPUT_UNITS = {"N": 1.0, "Pa": 1.0, "kPa": 1e3, "bar": 1e5, "N m": 1.0}
@@ -217,7 +217,7 @@ def sensors_from_meta(meta, n_sections, where):
             if lengths is None:
                 raise LogError(f"{where}: marker m{m} gives arc_length_m, which needs section_lengths_m")
             arc = float(entry["arc_length_m"])
-            if not 0.0 <= arc <= lengths.sum():
+            if not 0.0 <= arc <= lengths.sum() * (1 + ARC_ROUNDING):  # the tip, whatever the sum's rounding
                 raise LogError(
                     f"{where}: marker m{m} at arc length {arc:g} m is beyond the arm (0 to {lengths.sum():g} m)"
                 )

@@ -30,6 +30,11 @@ import numpy as np
 
 from jaxsoft.models.pcc import PCC
 
+# Relative slack of the arm's length (a sum of section lengths) when a marker's arc length
+# is checked against it: 6 x 0.175 + 2 x 0.2 sums to 1.0999999999999999, and a marker at
+# the tip (1.1 m) is on the arm.
+ARC_ROUNDING = 1e-12
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +110,7 @@ class Markers:
         lengths = np.asarray(lengths, float).reshape(-1)
         ends = np.cumsum(lengths)
         for m, value in enumerate(s, start=1):
-            if not 0.0 <= value <= ends[-1]:
+            if not 0.0 <= value <= ends[-1] * (1 + ARC_ROUNDING):
                 raise ValueError(
                     f"Markers: marker m{m} at arc length {value} m is beyond the arm (0 to {ends[-1]:g} m)"
                 )

@@ -163,6 +163,15 @@ def test_couples_and_axial_tensions_read_in_newton_metres_and_newtons(tmp_path):
     np.testing.assert_array_equal(log.u[:, 1], 20.0)  # SI as written: no unit factor
 
 
+def test_a_marker_at_the_tip_is_on_the_arm_whatever_the_rounding_of_its_length():
+    lengths = [0.175, 0.175, 0.175, 0.175, 0.2, 0.2]  # sums to 1.0999999999999999
+    meta = {"n_sections": 6, "section_lengths_m": lengths, "markers": [{"arc_length_m": 1.1}]}
+    (markers,) = sensors_from_meta(meta, 6, "test")
+    assert markers.section == (5,) and float(markers.fraction[0]) == 1.0
+    with pytest.raises(LogError, match=r"marker m1 at arc length 1.1 m is beyond the arm"):
+        sensors_from_meta(meta | {"markers": [{"arc_length_m": 1.1 + 1e-9}]}, 6, "test")
+
+
 def test_bad_samples_are_refused_naming_file_column_and_sample(tmp_path):
     path, _, _ = write(tmp_path)
     inputs = tmp_path / "arm_inputs.csv"

@@ -5,7 +5,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from jaxsoft.commands._common import nothing_written, output_arguments, quiet_argument
+from jaxsoft.commands._common import (
+    nothing_written,
+    output_arguments,
+    quiet_argument,
+    sidecar_argument,
+    sidecars_for,
+)
 
 # Frames whose weighted Jacobian is worse conditioned than this are reported as not determined.
 MAX_CONDITION = 1e8
@@ -21,6 +27,7 @@ def register(subparsers):
         "(reprojection RMSE per marker, frames not determined).",
     )
     parser.add_argument("log", metavar="LOG", help="experiment log (CSV or NPZ with a sidecar)")
+    sidecar_argument(parser)
     output_arguments(parser, "<log stem>_kinematics")
     quiet_argument(parser)
     parser.set_defaults(run=run, interrupted=nothing_written)
@@ -35,7 +42,7 @@ def run(args) -> int:
     from jaxsoft.experiment import invert_experiment, load_experiment
     from jaxsoft.io import column_names, write_atomic, write_json
 
-    log = load_experiment(args.log)
+    log = load_experiment(args.log, sidecars_for([args.log], args.sidecar)[0])
     out = Path(args.out) if args.out else Path(f"{Path(args.log).stem}_kinematics")
     targets = [out / "joints.csv", out / "kinematics.json"]
     for target in targets:
