@@ -89,16 +89,9 @@ class Chamber:
         return grad * self.area * u[0]
 
 
-def _on(n_sections, first_section, last_section):
-    sections = jnp.arange(n_sections)
-    return (sections >= first_section) & (sections <= last_section)
-
-
-@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class AxialForce:
-    """A uniform tension along sections `first_section..last_section` (0-based), the
-    divergence of an active axial stress; input: the tension f, N (> 0 stretches)."""
+class _Span:
+    """One input channel acting on sections `first_section..last_section` (0-based)."""
 
     first_section: int = dataclasses.field(metadata={"static": True})
     last_section: int = dataclasses.field(metadata={"static": True})
@@ -106,27 +99,31 @@ class AxialForce:
     def channels(self, n_sections):
         return 1
 
-    def force(self, n_sections, q, u):
-        on = _on(n_sections, self.first_section, self.last_section)
-        return jnp.concatenate([jnp.where(on, u[0], 0.0), jnp.zeros(n_sections, q.dtype)])
+    def on(self, n_sections):
+        """`(N,)` bool: the sections it acts on."""
+        sections = jnp.arange(n_sections)
+        return (sections >= self.first_section) & (sections <= self.last_section)
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class Couple:
-    """A couple M at the end of `last_section` and -M at the start of `first_section`
-    (0-based); input: M, N m (> 0 bends toward positive curvature). Its work is M times the
-    tangent-angle change `sum_i d_i kappa_i` over those sections."""
-
-    first_section: int = dataclasses.field(metadata={"static": True})
-    last_section: int = dataclasses.field(metadata={"static": True})
-
-    def channels(self, n_sections):
-        return 1
+class AxialForce(_Span):
+    """A uniform tension along its sections, the divergence of an active axial stress;
+    input: the tension f, N (> 0 stretches)."""
 
     def force(self, n_sections, q, u):
-        on = _on(n_sections, self.first_section, self.last_section)
-        d, kappa = q[:n_sections], q[n_sections:]
+        return jnp.concatenate([jnp.where(self.on(n_sections), u[0], 0.0), jnp.zeros(n_sections, q.dtype)])
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Couple(_Span):
+    """A couple M at the end of `last_section` and -M at the start of `first_section`;
+    input: M, N m (> 0 bends toward positive curvature). Its work is M times the
+    tangent-angle change `sum_i d_i kappa_i` over its sections."""
+
+    def force(self, n_sections, q, u):
+        on, d, kappa = self.on(n_sections), q[:n_sections], q[n_sections:]
         return jnp.concatenate([jnp.where(on, kappa, 0.0), jnp.where(on, d, 0.0)]) * u[0]
 
 
