@@ -72,3 +72,22 @@ def test_programs_are_seeded_and_sampled_at_200_hz():
     assert np.all(m[t < make_cosserat.RELEASE_S] > 0) and np.all(m[t >= make_cosserat.RELEASE_S] == 0)
     with pytest.raises(ValueError, match="unknown program 'ramp'"):
         make_cosserat.program_inputs("ramp", t, seed=0)
+
+
+@pytest.mark.parametrize("split", [1, 2])
+def test_marker_sidecars_describe_the_rod_for_three_and_six_sections(split):
+    """`--markers`' sidecars read as experiment sidecars: the markers on the arm (the tip
+    included), each rod section's tension and couple over its PCC sections, the mass kept."""
+    from jaxsoft.actuation import AxialForce, Couple
+    from jaxsoft.experiment import actuators_from_meta, sensors_from_meta
+
+    meta = make_cosserat.marker_sidecar(make_cosserat.load_recipe(), split=split)
+    n = 3 * split
+    (markers,) = sensors_from_meta(meta, n, "test")
+    assert len(markers.section) == len(make_cosserat.MARKER_ARC_M) and markers.section[-1] == n - 1
+    actuators, _ = actuators_from_meta(meta, n, "test")
+    spans = [(split * i, split * i + split - 1) for i in range(3)]
+    assert actuators == tuple(AxialForce(*s) for s in spans) + tuple(Couple(*s) for s in spans)
+    recipe = make_cosserat.load_recipe()
+    assert np.sum(meta["section_mass_kg"]) == pytest.approx(np.sum(recipe["section_mass_kg"]), rel=1e-14)
+    assert np.sum(meta["section_lengths_m"]) == pytest.approx(1.1, rel=1e-14)
