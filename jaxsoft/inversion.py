@@ -3,11 +3,14 @@
 Per frame, damped Gauss-Newton on the weighted reprojection residuals `(h(q) - y) / std`
 (`jaxsoft.observe.observe`), with NaN observations (occluded markers) given zero weight.
 The frames are split into contiguous runs solved side by side (a `vmap` of `lax.scan`s):
-a run's first frame starts cold from `q0` (staged section by section, `cold_stages`), every later frame
-from its predecessor's solution (a few steps, for continuous motion). The normal
-equations are solved by an unrolled LDL^T (`jaxsoft.linalg.solve_spd_unrolled`, which
-XLA vectorises across frames), with a tiny Levenberg term so that a frame whose markers
-are all occluded keeps its start. Exact at zero curvature (the kinematics are).
+a run starts cold from `q0` on its first frame whose observations cover every section
+(`covered`: not on a frame occlusions leave undetermined; staged section by section,
+`cold_stages`), then every frame from its predecessor's solution (a few steps, for
+continuous motion). The normal equations are solved by an unrolled LDL^T
+(`jaxsoft.linalg.solve_spd_unrolled`, which XLA vectorises across frames), with a tiny
+Levenberg term so that a frame whose markers are all occluded keeps its start. Exact at
+zero curvature (the kinematics are). `Inversion.determined` says which frames the
+observations determine (`MAX_CONDITION`).
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ LEVENBERG = 1e-12
 WARM_ITERATIONS, STAGE_REPEATS = 4, 3
 # Runs of frames solved side by side: XLA vectorises across them.
 DEFAULT_CHUNKS = 64
+# Frames whose weighted Jacobian is worse conditioned than this are not determined.
+MAX_CONDITION = 1e8
 # Marquardt damping (relative to diag(J^T J)): its start and range.
 START_DAMPING, MIN_DAMPING, MAX_DAMPING = 1e-3, 1e-9, 1e9
 # A length step never shrinks a section below this fraction of its current length.
@@ -46,6 +51,15 @@ class Inversion:
     q: jax.Array
     residual: jax.Array
     cond: jax.Array
+
+    def determined(self, max_condition=MAX_CONDITION):
+        """`(F,)` bool: the frames whose joints the observations determine (`cond` at most
+        `max_condition`)."""
+        return np.asarray(self.cond) <= max_condition
+
+    def determined_q(self, max_condition=MAX_CONDITION):
+        """`(F, 2N)` `q` with NaN rows for the frames not `determined`."""
+        return np.where(self.determined(max_condition)[:, None], np.asarray(self.q), np.nan)
 
 
 def invert_markers(
@@ -96,11 +110,24 @@ def invert_markers(
         raise ValueError(f"invert_markers: noise_std must be {y.shape[1]} positive values, got {std}")
     chunks = y.shape[0] if not warm_start else max(1, min(int(chunks), y.shape[0]))
     sections = tuple(int(i) for i in coordinate_sections(sensors, n))
-    return _invert(model, sensors, calibration, y, std, q0, int(iterations), chunks, sections)
+    seen = covered(np.isfinite(np.asarray(y)), sections, n)
+    return _invert(
+        model, sensors, calibration, y, std, q0, jnp.asarray(seen), int(iterations), chunks, sections
+    )
 
 
-@functools.partial(jax.jit, static_argnums=(0, 6, 7, 8))
-def _invert(model, sensors, calibration, y, std, q0, iterations, chunks, sections):
+def covered(seen, sections, n_sections):
+    """`(F,)` bool: the frames whose seen coordinates `seen` `(F, K)` satisfy
+    `check_coverage`'s count (sections i..N carry at least 2 (N - i + 1) of them), the
+    coordinates' sections `sections` `(K,)` (`coordinate_sections`)."""
+    sections = np.asarray(sections)
+    counts = np.stack([(seen & (sections == i)).sum(axis=1) for i in range(n_sections)], axis=1)
+    beyond = np.cumsum(counts[:, ::-1], axis=1)[:, ::-1]  # coordinates on sections i..N
+    return np.all(beyond >= 2 * (n_sections - np.arange(n_sections)), axis=1)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 7, 8, 9))
+def _invert(model, sensors, calibration, y, std, q0, seen, iterations, chunks, sections):
     """Runs of frames side by side (a vmap of scans); see `invert_markers`."""
     weight = jnp.where(jnp.isfinite(y), 1.0 / std, 0.0)
     y = jnp.where(jnp.isfinite(y), y, 0.0)
@@ -118,12 +145,13 @@ def _invert(model, sensors, calibration, y, std, q0, iterations, chunks, section
         q = gauss_newton(model, sensors, calibration, data[0], data[1], q, iterations)
         return q, q
 
-    def run(y_run, w_run):
-        y_all = jnp.concatenate([jnp.repeat(y_run[:1], stages.shape[0], axis=0), y_run])
-        w_all = jnp.concatenate([w_run[:1] * stages, w_run])
+    def run(y_run, w_run, seen_run):
+        first = jnp.argmax(seen_run[:, 0])  # the cold start solves the run's first covered frame
+        y_all = jnp.concatenate([jnp.repeat(y_run[first][None], stages.shape[0], axis=0), y_run])
+        w_all = jnp.concatenate([w_run[first][None] * stages, w_run])
         return jax.lax.scan(frame, q0, (y_all, w_all))[1][stages.shape[0] :]
 
-    q = jax.vmap(run)(runs(y), runs(weight)).reshape(chunks * length, -1)[:F]
+    q = jax.vmap(run)(runs(y), runs(weight), runs(seen[:, None])).reshape(chunks * length, -1)[:F]
     h = jax.vmap(lambda q_: observe(model, q_, sensors, calibration))(q)
     residual = jnp.where(weight > 0, h - y, jnp.nan)
     J = jax.vmap(jax.jacfwd(lambda q_: observe(model, q_, sensors, calibration)))(q) * weight[:, :, None]

@@ -2,8 +2,9 @@
 
 Protects: recovery of q from exact markers (warm-started runs side by side, and
 independent frames from a straight start, curled arms included), exactness at zero
-curvature, occluded markers masked, the reprojection RMSE per marker, the refusal of
-too few markers, and shape errors.
+curvature, occluded markers masked (the frames they leave undetermined reported, and a
+run whose first frames are hidden started cold on its first covered one), the
+reprojection RMSE per marker, the refusal of too few markers, and shape errors.
 """
 
 import jax
@@ -12,8 +13,8 @@ import numpy as np
 import pytest
 
 import jaxsoft
-from jaxsoft.inversion import invert_markers, reprojection_rmse
-from jaxsoft.observe import Calibration, Markers, Pose, observe
+from jaxsoft.inversion import covered, invert_markers, reprojection_rmse
+from jaxsoft.observe import Calibration, Markers, Pose, coordinate_sections, observe
 
 MODEL = jaxsoft.PCC(n_sections=3)
 REST = np.array([0.35, 0.35, 0.4])
@@ -76,6 +77,26 @@ def test_a_frame_without_enough_markers_reports_rank_deficiency():
     cond = np.asarray(invert_markers(MODEL, y, (MARKERS,), Q0, TRACKER).cond)
     assert not np.isfinite(cond[10]) or cond[10] > 1e8
     assert np.all(cond[np.arange(FRAMES) != 10] < 1e4)
+
+
+def test_a_run_starts_cold_on_its_first_covered_frame():
+    """8 runs of 32 frames of a curled arm whose first two frames are hidden entirely, m4
+        (the only marker on section 3) hidden on frames 19-22 and m1, m2 on 40-42: exactly
+        those frames are not determined (NaN in `determined_q`), every other frame is exact
+    (a run's cold start on a hidden frame would leave the next one straight)."""
+    q = trajectory(256)
+    y = np.asarray(seen(q)).copy()
+    first = np.arange(0, 256, 32)
+    y[np.concatenate([first, first + 1])] = np.nan
+    y[19:23, 6:8] = np.nan
+    y[40:43, 0:4] = np.nan
+    result = invert_markers(MODEL, y, (MARKERS,), Q0, TRACKER, chunks=8)
+    hidden = np.isnan(y).any(axis=1)
+    np.testing.assert_array_equal(np.asarray(result.cond) <= 1e8, ~hidden)
+    np.testing.assert_allclose(np.asarray(result.q)[~hidden], q[~hidden], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(result.determined(), ~hidden)
+    assert np.isnan(result.determined_q()[hidden]).all()
+    assert covered(np.isfinite(y), coordinate_sections((MARKERS,), 3), 3).tolist() == (~hidden).tolist()
 
 
 def test_reprojection_rmse_per_marker():

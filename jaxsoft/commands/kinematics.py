@@ -7,9 +7,6 @@ from pathlib import Path
 
 from jaxsoft.commands._common import nothing_written, output_arguments, quiet_argument
 
-# Frames whose weighted Jacobian is worse conditioned than this are reported as not determined.
-MAX_CONDITION = 1e8
-
 
 def register(subparsers):
     parser = subparsers.add_parser(
@@ -33,6 +30,7 @@ def run(args) -> int:
     import numpy as np
 
     from jaxsoft.experiment import invert_experiment, load_experiment
+    from jaxsoft.inversion import MAX_CONDITION
     from jaxsoft.io import column_names, write_atomic, write_json
 
     log = load_experiment(args.log)
@@ -42,9 +40,8 @@ def run(args) -> int:
         if target.exists() and not args.force:
             raise FileExistsError(f"{target} exists (use --force to overwrite)")
     result, rmse = invert_experiment(log)
-    q, cond = np.array(result.q), np.asarray(result.cond)
-    undetermined = np.flatnonzero(~(cond <= MAX_CONDITION))
-    q[undetermined] = np.nan
+    q, cond = result.determined_q(MAX_CONDITION), np.asarray(result.cond)
+    undetermined = np.flatnonzero(~result.determined(MAX_CONDITION))
     n = log.n_sections
     header = column_names(n)[: 2 * n + 1] + ["cond"]
     table = np.concatenate([log.t[:, None], q, cond[:, None]], axis=1)

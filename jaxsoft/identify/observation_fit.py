@@ -386,7 +386,7 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
         if with_gains:
             channels = dataclasses.replace(channels, gain=jnp.asarray(estimate.gains))
     segments = cut_segments(run, segment_s, float(calibration.delay))
-    states = initial_states(inversion.q, run.t_obs, segments, float(run.dt_u), window_s)
+    states = initial_states(inversion.determined_q(), run.t_obs, segments, float(run.dt_u), window_s)
     if n_sub is None:
         n_sub, _ = substeps_at(model, params, states[:, : 2 * model.n_sections], float(run.dt_u))
     problem = make_observation_problem(

@@ -82,13 +82,13 @@ def initial_states(q_frames, t_frames, segments, dt_u, window_s=0.05):
 
 def joint_log(log, inversion, run, channels):
     """The experiment in joint space, for the equation-error start: `(Log, inputs)`, the
-    `Log` holding the inverted `q` per frame (`bridged`) and as `tau` the channels'
-    offsets through the actuators, `inputs` `(F, 2N, K)` each channel's generalized force
-    at unit gain (its raw input through the lag) at the frame times: `tau + inputs @ gain`
-    is the generalized force."""
+    `Log` holding the inverted `q` per frame (the frames it does not determine `bridged`)
+    and as `tau` the channels' offsets through the actuators, `inputs` `(F, 2N, K)` each
+    channel's generalized force at unit gain (its raw input through the lag) at the frame
+    times: `tau + inputs @ gain` is the generalized force."""
     n, k = log.n_sections, int(run.u.shape[1])
     t = np.asarray(run.t_obs, float)
-    q = bridged(inversion.q, t)
+    q = bridged(inversion.determined_q(), t)
     unit = dataclasses.replace(channels, gain=jnp.ones(k), offset=jnp.zeros(k))
     u = np.asarray(effective_inputs(run.u, run.dt_u, unit))
     t_u = np.arange(u.shape[0]) * float(run.dt_u)
