@@ -32,6 +32,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+from io import BytesIO
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -161,38 +162,50 @@ def invert_experiment(log, model=None, chunks=None):
 
 
 def write_experiment(path, t, y, meta, t_u=None, u=None, force=False):
-    """Write an experiment log: the observation CSV at `path`, its JSON sidecar and, when
-    the inputs have their own times, `<stem>_inputs.csv` (named in the sidecar).
+    """Write an experiment log: the observations at `path` and its JSON sidecar; a `path`
+    ending in `.npz` holds both streams (`t_obs`, `obs`, `t_u`, `u`), a CSV the
+    observations and, when the inputs have their own times, `<stem>_inputs.csv` the inputs
+    (named in the sidecar).
 
     **Arguments:** `t` `(F,)` s, `y` `(F, K)` in the column order of the sidecar's sensors
     (NaN: not seen); `meta` the sidecar (`n_sections`, `markers`, `pose`, `inputs`, ...);
     `t_u` `(T,)`, `u` `(T, K_u)` raw inputs in the units `meta["inputs"]` gives; with
     `t_u` None they share `t`. Files are written atomically; `FileExistsError` unless `force`.
+
+    **Returns:** the paths written.
     """
     path = Path(path)
     meta = dict(meta)
     n = int(meta["n_sections"])
     names = observation_names(sensors_from_meta(meta, n, str(path)), n)
-    y = np.asarray(y, float)
-    if y.shape != (np.shape(t)[0], len(names)):
-        raise ValueError(f"write_experiment: y must have shape ({np.shape(t)[0]}, {len(names)}) for {names}")
-    columns, header = [np.asarray(t, float)[:, None], y], ["t", *names]
-    inputs = None
-    if u is not None:
-        u = np.asarray(u, float)
-        input_names = [f"u{j}" for j in range(1, u.shape[1] + 1)]
-        if t_u is None:
-            columns.append(u)
-            header += input_names
-        else:
-            inputs = path.with_name(f"{path.stem}_inputs.csv")
-            meta["inputs_file"] = inputs.name
-            _write_csv(
-                inputs, ["t", *input_names], np.concatenate([np.asarray(t_u, float)[:, None], u], 1), force
-            )
-    _write_csv(path, header, np.concatenate(columns, axis=1), force)
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    if y.shape != (t.shape[0], len(names)):
+        raise ValueError(f"write_experiment: y must have shape ({t.shape[0]}, {len(names)}) for {names}")
+    written = [path, sidecar_path(path)]
+    if path.suffix.lower() == ".npz":
+        streams = {"t_obs": t, "obs": y}
+        if u is not None:
+            streams |= {"t_u": t if t_u is None else np.asarray(t_u, float), "u": np.asarray(u, float)}
+        buffer = BytesIO()
+        np.savez(buffer, **streams)
+        write_atomic(path, buffer.getvalue(), force=force)
+    else:
+        columns, header = [t[:, None], y], ["t", *names]
+        if u is not None:
+            u = np.asarray(u, float)
+            input_names = [f"u{j}" for j in range(1, u.shape[1] + 1)]
+            if t_u is None:
+                columns.append(u)
+                header += input_names
+            else:
+                inputs = path.with_name(f"{path.stem}_inputs.csv")
+                meta["inputs_file"] = inputs.name
+                table = np.concatenate([np.asarray(t_u, float)[:, None], u], 1)
+                _write_csv(inputs, ["t", *input_names], table, force)
+                written.append(inputs)
+        _write_csv(path, header, np.concatenate(columns, axis=1), force)
     write_json(sidecar_path(path), meta, force=force)
-    return [path, sidecar_path(path)] + ([inputs] if inputs else [])
+    return written
 
 
 def _write_csv(path, header, table, force):

@@ -9,10 +9,13 @@ The table speaks the sidecar's vocabulary (`section_lengths_m`, `markers`, `pose
 `marker_noise_m`, `angle_noise_rad`, `inputs` with `unit`, `actuator`, `gain`, `offset`,
 `lag_s`), plus what a sidecar does not hold: each input's program (`signals`, as in
 `[inputs]`, sampled at `input_rate_hz`, clipped to `min`/`max`) or the raw inputs' CSV
-`inputs_file`, the `observation_rate_hz`, the noise `seed` and the tracker's `calibration`.
-The sidecar written is that description without those keys, and without the channels'
-gain, offset and lag unless `channels_in_sidecar` (by default they are what a fit is to
-find); the true values go to `<name>_true_params.json`.
+`inputs_file`, the `observation_rate_hz`, the noise `seed`, the tracker's `calibration`,
+simulated `occlusion`s (`fraction` of the samples of each marker or pose missing, NaN,
+in gaps of `mean_gap_s`; `jaxsoft.synthetic.Occlusion`, drawn from `seed`) and the log's
+`format`: "csv" (`<name>.csv` and `<name>_inputs.csv`) or "npz" (`<name>.npz`, both
+streams). The sidecar written is that description without those keys, and without the
+channels' gain, offset and lag unless `channels_in_sidecar` (by default they are what a
+fit is to find); the true values go to `<name>_true_params.json`.
 """
 
 from __future__ import annotations
@@ -56,7 +59,7 @@ from jaxsoft.schema import (
     Text,
     Vector,
 )
-from jaxsoft.synthetic import observe_states
+from jaxsoft.synthetic import Occlusion, observe_states
 
 _SECTION = Number("section, counted from the base", low=1, integer=True)
 _CHANNEL_KEYS = ("gain", "offset", "lag_s")
@@ -197,15 +200,17 @@ def _experiment_checks(values, where, ctx):
 EXPERIMENT = Table(
     "write an experiment log too (markers, pose, raw inputs; docs/experiments.md)",
     keys={
-        "name": Text("file stem: <name>.csv, <name>_inputs.csv, <name>.json, <name>_true_params.json",
-                     default="experiment"),
+        "name": Text("file stem: <name>.csv, <name>_inputs.csv (or <name>.npz), <name>.json, "
+                     "<name>_true_params.json", default="experiment"),
+        "format": Choice("the log's files: csv (<name>.csv, <name>_inputs.csv) or npz (<name>.npz, both streams)",
+                         choices=("csv", "npz"), default="csv"),
         "description": Text("the sidecar's description"),
         "section_lengths_m": Vector("section lengths the arc lengths are measured at (default: rest_length)", "m",
                                     size="N", scalar=False, range=Number(low=0, open_low=True)),
         "observation_rate_hz": Number("marker and pose rate", "Hz", low=0, open_low=True, required=True),
         "marker_noise_m": Number("Gaussian noise on marker and pose positions", "m", low=0, default=0.0),
         "angle_noise_rad": Number("noise on pose angles (default marker_noise_m)", "rad", low=0, open_low=True),
-        "seed": Number("seed of the noise", low=0, integer=True, default=0),
+        "seed": Number("seed of the noise and the occlusions", low=0, integer=True, default=0),
         "input_rate_hz": Number("rate of the raw inputs' samples (with signals)", "Hz", low=0, open_low=True),
         "inputs_file": Text("CSV t, u1..uK of the raw inputs in their units, uniform, from t = 0 to t1 or beyond"),
         "channels_in_sidecar": Flag("write gain, offset, lag_s into the sidecar (known); else only the truth",
@@ -216,6 +221,16 @@ EXPERIMENT = Table(
                 "base_m": Vector("base point in tracker coordinates", "m", size=2, default=0.0),
                 "angle_rad": Number("arm frame's rotation in the tracker frame", "rad", default=0.0),
                 "delay_s": Number("observations lag the inputs by", "s", low=0, default=0.0),
+            },
+        ),
+        "occlusion": Table(
+            "simulated occlusions (jaxsoft.synthetic.Occlusion): marker and pose samples missing (NaN), each "
+            "marker's x, z (a pose's x, z, theta) together",
+            keys={
+                "fraction": Number("probability that a marker's (or the pose's) sample is missing", low=0, high=1,
+                                   open_high=True, required=True),
+                "mean_gap_s": Number("mean length of a gap of consecutive missing frames, at least one frame "
+                                     "(default: frames independent)", "s", low=0, open_low=True),
             },
         ),
         "markers": Each("[[experiment.markers]] tables", item=_MARKER),
@@ -234,7 +249,8 @@ class ExperimentPlan:
     the inputs' routing and true channels (None without inputs); `t_u` `(T,)` s and `u`
     `(T, K)` the raw inputs in the sidecar's units every `dt_u` s (None without inputs),
     `scale` `(K,)` to SI; `obs_dt` s; `noise_std` `(K_obs,)` m and rad; `seed`;
-    `calibration`; `truth` the true channel and calibration values for the truth file.
+    `calibration`; `truth` the true channel and calibration values for the truth file;
+    `occlusion` an `Occlusion` or None; `format` "csv" or "npz".
     """
 
     name: str
@@ -251,12 +267,14 @@ class ExperimentPlan:
     seed: int
     calibration: Calibration
     truth: dict
+    occlusion: Occlusion | None
+    format: str
 
     @property
     def outputs(self):
         """File names `write_plan` writes."""
-        names = [f"{self.name}.csv", f"{self.name}.json", f"{self.name}_true_params.json"]
-        return names + ([f"{self.name}_inputs.csv"] if self.u is not None else [])
+        names = [f"{self.name}.{self.format}", f"{self.name}.json", f"{self.name}_true_params.json"]
+        return names + ([f"{self.name}_inputs.csv"] if self.u is not None and self.format == "csv" else [])
 
 
 def _plain(value):
@@ -289,6 +307,13 @@ def plan_from_table(table, model, params, path, *, dt, t1):
         raise ConfigError(
             f"{where} observation_rate_hz: a frame every {obs_dt:g} s gives fewer than 2 frames in t1 = {t1} s"
         )
+    occlusion = None
+    if "occlusion" in table:
+        occlusion = Occlusion(table["occlusion"]["fraction"], table["occlusion"].get("mean_gap_s"))
+        try:
+            occlusion.gap_frames(obs_dt)
+        except ValueError as error:
+            raise ConfigError(f"{where} occlusion {error}") from None
     meta = {"n_sections": n, "description": table.get("description", f"simulated by jaxsoft simulate {path.name}"),
             "section_mass_kg": np.asarray(params.mass).tolist(), "gravity_m_s2": float(params.gravity),
             "section_lengths_m": lengths.tolist()}  # fmt: skip
@@ -328,7 +353,7 @@ def plan_from_table(table, model, params, path, *, dt, t1):
         scale=input_scale(meta, where) if inputs else None, obs_dt=obs_dt, noise_std=noise, seed=table["seed"],
         calibration=Calibration(jnp.asarray(calibration["base_m"]), jnp.asarray(calibration["angle_rad"]),
                                 jnp.asarray(calibration["delay_s"])),
-        truth=truth,
+        truth=truth, occlusion=occlusion, format=table["format"],
     )  # fmt: skip
 
 
@@ -394,7 +419,8 @@ def simulate_plan(
     if not bool(full.ok):
         return traj, None, None
     t, y, _ = observe_states(model, full.q, full.qd, dt, plan.sensors, obs_dt=plan.obs_dt, t1=t1,
-                             noise_std=plan.noise_std, seed=plan.seed, calibration=plan.calibration)  # fmt: skip
+                             noise_std=plan.noise_std, seed=plan.seed, calibration=plan.calibration,
+                             occlusion=plan.occlusion)  # fmt: skip
     return traj, t, y
 
 
@@ -409,12 +435,12 @@ def true_params(params, plan):
 
 
 def write_plan(folder, plan, t, y, params, force=False):
-    """Write the experiment log (`write_experiment`: `<name>.csv`, `_inputs.csv`, `.json`)
-    and `<name>_true_params.json` in `folder`; `FileExistsError` unless `force`.
-    **Returns:** the paths written."""
+    """Write the experiment log (`write_experiment`: `<name>.csv`, `_inputs.csv`, `.json`,
+    or `<name>.npz`, `.json`) and `<name>_true_params.json` in `folder`; `FileExistsError`
+    unless `force`. **Returns:** the paths written."""
     folder = Path(folder)
     meta = plan.meta | {"true_params": f"{plan.name}_true_params.json"}
-    paths = write_experiment(folder / f"{plan.name}.csv", t, y, meta, t_u=plan.t_u, u=plan.u, force=force)
+    paths = write_experiment(folder / plan.outputs[0], t, y, meta, t_u=plan.t_u, u=plan.u, force=force)
     truth = folder / f"{plan.name}_true_params.json"
     write_json(truth, true_params(params, plan), force=force)
     return paths + [truth]

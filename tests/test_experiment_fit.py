@@ -3,8 +3,8 @@ tendon-driven experiment: markers only, inputs at 500 Hz, markers at 100 Hz, 1 m
 
 Protects: kb, ke, rest lengths, damping, the tendon gains and lags recovered from 3x off
 (equation-error start on the inverted markers, then Levenberg-Marquardt) within their
-95 % intervals; the intervals cover the truth in at least 16 of 20 noise seeds; bad
-requests get errors that say what to give.
+95 % intervals, from markers with occlusions too; the intervals cover the truth in at
+least 16 of 20 noise seeds; bad requests get errors that say what to give.
 """
 
 import dataclasses
@@ -16,10 +16,10 @@ import pytest
 
 import jaxsoft
 from jaxsoft.actuation import Channels, Tendon
-from jaxsoft.experiment import load_experiment, write_experiment
+from jaxsoft.experiment import invert_experiment, load_experiment, write_experiment
 from jaxsoft.identify import fit_experiment
 from jaxsoft.observe import Markers
-from jaxsoft.synthetic import observe_rollout
+from jaxsoft.synthetic import Occlusion, observe_rollout
 
 MODEL = jaxsoft.PCC(n_sections=2)
 TRUE = jaxsoft.Params(mass=[0.3, 0.3], kb=[1.0, 0.6], ke=[2000.0, 1500.0], rest_length=[0.35, 0.35],
@@ -105,6 +105,26 @@ def test_recovers_everything_from_three_times_off(experiment):
         assert np.all(high / low < widest), (name, low, high)
     np.testing.assert_allclose(fit.values["kb"], TRUE.kb, rtol=0.02)
     np.testing.assert_allclose(fit.values["gain"], GAIN, rtol=0.02)
+
+
+def test_an_occluded_log_is_fitted_as_well(experiment):
+    """20 % of the marker samples hidden in gaps of 50 ms (`Occlusion`; a third of the
+    frames leave a section undetermined, their joints bridged for the start): from 3x off,
+    the fit still converges to chi^2/dof near 1 with kb and the gains within 3.29 standard
+    errors of the truth."""
+    log, _ = experiment
+    mask = Occlusion(0.2, 0.05).mask(log.t.size, log.sensors, 2, OBS_DT, seed=1)
+    occluded = dataclasses.replace(log, y=np.where(mask, np.nan, log.y))
+    inversion, _ = invert_experiment(occluded)
+    assert 0.2 < 1 - inversion.determined().mean() < 0.5
+    fit = fit_experiment(
+        occluded, start=off_start(), channels={"gain": GAIN * 1.5, "lag": LAG * 3}, free=FREE
+    )
+    assert fit.converged, fit.message
+    assert 0.8 < fit.chi2_dof < 1.2, fit.chi2_dof
+    for name, value in (("kb", TRUE.kb), ("gain", GAIN)):
+        sd = fit.std_errors[name]
+        assert np.all(np.abs(fit.values[name] - value) < 3.29 * sd), (name, fit.values[name], sd)
 
 
 def test_intervals_cover_the_truth_in_at_least_16_of_20_seeds(experiment):

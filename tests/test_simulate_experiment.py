@@ -3,15 +3,20 @@
 Protects: the experiment log a job writes reads back with `load_experiment` as the markers,
 pose and inputs `observe_rollout` gives for the same arm, actuators, channels, rates, noise
 and seed (units converted, channels kept out of the sidecar and in the truth file), from
-the same rollout as trajectory.csv; raw inputs from a CSV; outputs never overwritten
-without --force; every bad table a `ConfigError` naming the file and the key; the example
-job is the bundled tendon experiment (its inputs, sidecar and truth).
+the same rollout as trajectory.csv; raw inputs from a CSV; an NPZ log (`format = "npz"`)
+reads back as the CSV log does; simulated occlusions hide the asked fraction of marker and
+pose samples (a point's coordinates together, in gaps of the asked length, from the seed,
+the samples seen unchanged), read back as a mask, and `jaxsoft kinematics` reports the
+frames they leave undetermined; outputs never overwritten without --force; every bad
+table a `ConfigError` naming the file and the key; the example job is the bundled tendon
+experiment (its inputs, sidecar and truth).
 """
 
 import json
 import textwrap
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -23,7 +28,7 @@ from jaxsoft.experiment import load_experiment
 from jaxsoft.observe import Markers, Pose
 from jaxsoft.planning import simulate_plan, true_params, write_plan
 from jaxsoft.schema import ConfigError
-from jaxsoft.synthetic import observe_rollout
+from jaxsoft.synthetic import Occlusion, observe_rollout
 
 ROOT = Path(__file__).resolve().parents[1]
 ARM = """
@@ -243,6 +248,16 @@ def test_inputs_from_a_csv_and_channels_in_the_sidecar(tmp_path):
         (("[model]", '[inputs]\nkind = "signals"\nsignals = [{ type = "step", joint = 1, amplitude = 1.0 }]\n[model]'),
          r"\[inputs\] kind = 'signals' and \[\[experiment.inputs\]\] both drive the arm"),
         (("n_sections = 2", 'n_sections = 2\nkind = "paper2007"'), r"\[experiment\]: markers and poses need .* 'pcc'"),
+        (('name = "arm"', 'name = "arm"\nformat = "hdf5"'), r"\[experiment\] format must be one of \['csv', 'npz'\]"),
+        (("seed = 7", "seed = 7\nocclusion = { fraction = 1.0 }"), r"occlusion.fraction must be a number 0 <= x < 1"),
+        (("seed = 7", "seed = 7\nocclusion = { fraction = -0.1 }"), r"occlusion.fraction must be a number 0 <= x < 1"),
+        (("seed = 7", "seed = 7\nocclusion = { mean_gap_s = 0.1 }"), r"\[experiment\] occlusion: missing fraction"),
+        (("seed = 7", "seed = 7\nocclusion = { fraction = 0.1, mean_gap_s = -0.05 }"),
+         r"occlusion.mean_gap_s must be a positive number \(s\), got -0.05"),
+        (("seed = 7", "seed = 7\nocclusion = { fraction = 0.1, mean_gap_s = 0.01 }"),
+         r"occlusion mean_gap_s: 0.01 s is 0.6 frames \(of 0.0166667 s\); gaps must last at least 1 frames"),
+        (("seed = 7", "seed = 7\nocclusion = { fraction = 0.8, mean_gap_s = 0.05 }"),
+         r"occlusion mean_gap_s: 0.05 s is 3 frames .* at least 4 frames \(0.0666667 s\) .* fraction of 0.8"),
     ],
 )  # fmt: skip
 def test_bad_tables_name_the_key(tmp_path, change, message):
@@ -277,3 +292,117 @@ def test_the_example_job_is_the_bundled_tendon_experiment():
         "tendon_arm_true_params.json",
         "tendon_arm_inputs.csv",
     ]
+
+
+def test_an_npz_log_reads_back_as_the_csv_log(tmp_path):
+    """format = "npz": one <name>.npz holds both streams (occluded samples NaN) beside the
+    sidecar and truth; load_experiment reads from it exactly what it reads from the CSV
+    files of the same plan (the CSV writes every digit)."""
+    text = (ARM + EXPERIMENT + INPUTS).replace("seed = 7", "seed = 7\nocclusion = { fraction = 0.3 }")
+    spec = load_config(write(tmp_path, text))
+    npz = load_config(write(tmp_path, text.replace('name = "arm"', 'name = "arm"\nformat = "npz"')))[
+        "experiment"
+    ]
+    assert npz.format == "npz" and spec["experiment"].format == "csv"
+    _, t, y = simulate_plan(spec["model"], spec["params"], spec["experiment"], spec["q0"], spec["qd0"],
+                               **spec["run"], inputs=spec["inputs"])  # fmt: skip
+    assert np.isnan(y).any()
+    write_plan(tmp_path / "csv", spec["experiment"], t, y, spec["params"])
+    write_plan(tmp_path / "npz", npz, t, y, spec["params"])
+    assert sorted(p.name for p in (tmp_path / "npz").iterdir()) == sorted(npz.outputs)
+    assert npz.outputs == ["arm.npz", "arm.json", "arm_true_params.json"]
+    with np.load(tmp_path / "npz" / "arm.npz") as data:
+        assert sorted(data.files) == ["obs", "t_obs", "t_u", "u"]
+    a, b = load_experiment(tmp_path / "csv" / "arm.csv"), load_experiment(tmp_path / "npz" / "arm.npz")
+    for name in ("t", "y", "t_u", "u"):
+        np.testing.assert_array_equal(getattr(b, name), getattr(a, name))
+    np.testing.assert_array_equal(b.y, y)
+    assert b.names == a.names
+    jax.tree.map(np.testing.assert_array_equal, b.sensors, a.sensors)
+    drop = ("_sidecar", "inputs_file")
+    assert {k: v for k, v in b.meta.items() if k not in drop} == {
+        k: v for k, v in a.meta.items() if k not in drop
+    }
+    assert "inputs_file" not in json.loads((tmp_path / "npz" / "arm.json").read_text())
+    assert (tmp_path / "npz" / "arm_true_params.json").read_text() == (
+        tmp_path / "csv" / "arm_true_params.json"
+    ).read_text()
+
+
+def hidden_runs(column):
+    """Lengths of the runs of True in a bool column."""
+    edges = np.diff(np.concatenate([[0], column.astype(int), [0]]))
+    return np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)
+
+
+@pytest.mark.parametrize(
+    "fraction, mean_gap_s, gap_frames", [(0.2, None, 1.25), (0.3, 0.1, 6.0), (0.6, 0.5, 30.0)]
+)
+def test_occlusions_hide_the_fraction_in_gaps_of_the_asked_length(fraction, mean_gap_s, gap_frames):
+    """Over 40 000 frames of 3 markers and a pose (160 000 chances): the fraction hidden
+    within 5 standard errors of a Markov chain of that gap (0.005 to 0.03), the mean gap
+    within 10 % (default: independent frames, 1 / (1 - fraction)), a point's coordinates
+    hidden together, the same mask from the same seed and another from another."""
+    sensors = (Markers.create([0, 1, 1], [0.5, 0.5, 1.0]), Pose(1.0, section=1))
+    occlusion = Occlusion(fraction, mean_gap_s)
+    mask = occlusion.mask(40_000, sensors, 2, 1 / 60, seed=3)
+    assert mask.shape == (40_000, 9)
+    points = mask[:, [0, 2, 4, 6]]
+    np.testing.assert_array_equal(mask, np.repeat(points, [2, 2, 2, 3], axis=1))
+    rho = 1 - 1 / gap_frames - fraction / (gap_frames * (1 - fraction))  # the chain's lag-1 correlation
+    stderr = np.sqrt(fraction * (1 - fraction) * (1 + rho) / (1 - rho) / points.size)
+    assert abs(points.mean() - fraction) < 5 * stderr, (points.mean(), stderr)
+    gaps = np.concatenate([hidden_runs(points[:, j]) for j in range(4)])
+    assert abs(gaps.mean() / gap_frames - 1) < 0.1, gaps.mean()
+    np.testing.assert_array_equal(occlusion.mask(40_000, sensors, 2, 1 / 60, seed=3), mask)
+    assert not np.array_equal(occlusion.mask(40_000, sensors, 2, 1 / 60, seed=4), mask)
+
+
+def test_occlusions_only_hide_samples(tmp_path):
+    """With an occlusion the log holds the same noisy samples where it sees them (the
+    noise draw does not move) and NaN elsewhere, both coordinates of a marker and all three
+    of the pose together; load_experiment reads it back with NaN as the mask."""
+    spec = load_config(write(tmp_path, ARM + EXPERIMENT + INPUTS))
+    text = (ARM + EXPERIMENT + INPUTS).replace("seed = 7", "seed = 7\nocclusion = { fraction = 0.25 }")
+    plan = load_config(write(tmp_path, text, "occluded.toml"))["experiment"]
+    assert plan.occlusion == Occlusion(0.25)
+    args = spec["model"], spec["params"]
+    _, t, y = simulate_plan(*args, spec["experiment"], spec["q0"], spec["qd0"], **spec["run"])
+    _, t_hidden, y_hidden = simulate_plan(*args, plan, spec["q0"], spec["qd0"], **spec["run"])
+    np.testing.assert_array_equal(t_hidden, t)
+    hidden = np.isnan(y_hidden)
+    assert 0 < hidden.mean() < 0.5
+    np.testing.assert_array_equal(y_hidden[~hidden], y[~hidden])
+    np.testing.assert_array_equal(hidden, np.repeat(hidden[:, [0, 2, 4]], [2, 2, 3], axis=1))
+    write_plan(tmp_path / "out", plan, t_hidden, y_hidden, spec["params"])
+    log = load_experiment(tmp_path / "out" / "arm.csv")
+    np.testing.assert_array_equal(np.isnan(log.y), hidden)
+
+
+def test_kinematics_reports_the_frames_occlusions_leave_undetermined(tmp_path, capsys):
+    """Two markers on two sections, no noise, 30 % of the samples hidden in gaps of 3
+    frames: `jaxsoft kinematics` on the NPZ log exits 0, reports exactly the frames with a
+    marker hidden as not determined (NaN joints) and inverts every other frame to the
+    rollout's joints."""
+    text = (ARM + EXPERIMENT + INPUTS).replace("[experiment.pose]\nsection = 2\n", "")
+    text = text.replace("marker_noise_m = 1e-3\nangle_noise_rad = 2e-3", 'format = "npz"')
+    text = text.replace("seed = 7", "seed = 7\nocclusion = { fraction = 0.3, mean_gap_s = 0.05 }")
+    text = text.replace("observation_rate_hz = 60.0", "observation_rate_hz = 100.0").replace(
+        "t1 = 0.3", "t1 = 1.0"
+    )
+    spec = load_config(write(tmp_path, text))
+    plan = spec["experiment"]
+    traj, t, y = simulate_plan(spec["model"], spec["params"], plan, spec["q0"], spec["qd0"], **spec["run"])
+    write_plan(tmp_path / "log", plan, t, y, spec["params"])
+    out = tmp_path / "kinematics"
+    assert cli.main(["kinematics", str(tmp_path / "log" / "arm.npz"), "--out", str(out)]) == 0
+    hidden = np.flatnonzero(np.isnan(y).any(axis=1))
+    assert 0.2 * t.size < hidden.size < 0.8 * t.size
+    summary = json.loads((out / "kinematics.json").read_text())
+    assert summary["undetermined_frames"] == hidden.tolist()
+    assert f"{hidden.size} frame(s) not determined" in capsys.readouterr().err
+    table = np.genfromtxt(out / "joints.csv", delimiter=",", names=True)
+    q = np.stack([table[name] for name in ("d1", "d2", "kappa1", "kappa2")], axis=1)
+    assert np.isnan(q[hidden]).all()
+    seen = np.setdiff1d(np.arange(t.size), hidden)
+    np.testing.assert_allclose(q[seen], np.asarray(traj.q)[seen], rtol=0, atol=1e-8)
