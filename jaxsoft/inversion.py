@@ -34,6 +34,9 @@ WARM_ITERATIONS, STAGE_REPEATS = 4, 3
 DEFAULT_CHUNKS = 64
 # Frames whose weighted Jacobian is worse conditioned than this are not determined.
 MAX_CONDITION = 1e8
+# Frames whose RMS weighted residual (noise stds) is above this are not determined: the
+# solve stopped away from the markers (a wrong branch after an occlusion).
+MAX_MISFIT = 10.0
 # Marquardt damping (relative to diag(J^T J)): its start and range.
 START_DAMPING, MIN_DAMPING, MAX_DAMPING = 1e-3, 1e-9, 1e9
 # A length step never shrinks a section below this fraction of its current length.
@@ -46,20 +49,23 @@ class Inversion:
     """Result of `invert_markers`: `q` `(F, 2N)` m and 1/m; `residual` `(F, K)` the
     reprojection errors `h(q) - y` (tracker units, NaN where not observed); `cond` `(F,)`
     the condition number of the weighted Jacobian at the solution (inf where it is rank
-    deficient, e.g. a frame with too many occluded markers)."""
+    deficient, e.g. a frame with too many occluded markers); `misfit` `(F,)` the RMS of
+    the weighted residuals over the seen coordinates (noise stds; 0 where none is seen)."""
 
     q: jax.Array
     residual: jax.Array
     cond: jax.Array
+    misfit: jax.Array
 
-    def determined(self, max_condition=MAX_CONDITION):
-        """`(F,)` bool: the frames whose joints the observations determine (`cond` at most
-        `max_condition`)."""
-        return np.asarray(self.cond) <= max_condition
+    def determined(self, max_condition=MAX_CONDITION, max_misfit=MAX_MISFIT):
+        """`(F,)` bool: the frames whose joints the observations determine and the solve
+        found (`cond` at most `max_condition`, `misfit` at most `max_misfit`)."""
+        return (np.asarray(self.cond) <= max_condition) & (np.asarray(self.misfit) <= max_misfit)
 
-    def determined_q(self, max_condition=MAX_CONDITION):
+    def determined_q(self, max_condition=MAX_CONDITION, max_misfit=MAX_MISFIT):
         """`(F, 2N)` `q` with NaN rows for the frames not `determined`."""
-        return np.where(self.determined(max_condition)[:, None], np.asarray(self.q), np.nan)
+        keep = self.determined(max_condition, max_misfit)
+        return np.where(keep[:, None], np.asarray(self.q), np.nan)
 
 
 def invert_markers(
@@ -157,7 +163,11 @@ def _invert(model, sensors, calibration, y, std, q0, seen, iterations, chunks, s
     J = jax.vmap(jax.jacfwd(lambda q_: observe(model, q_, sensors, calibration)))(q) * weight[:, :, None]
     eig = jnp.linalg.eigvalsh(jnp.einsum("fki,fkj->fij", J, J))
     cond = jnp.where(eig[:, 0] > 0, jnp.sqrt(eig[:, -1] / jnp.where(eig[:, 0] > 0, eig[:, 0], 1.0)), jnp.inf)
-    return Inversion(q, residual, cond)
+    seen = weight > 0
+    misfit = jnp.sqrt(
+        jnp.sum(jnp.where(seen, (h - y) * weight, 0.0) ** 2, axis=1) / jnp.maximum(jnp.sum(seen, axis=1), 1)
+    )
+    return Inversion(q, residual, cond, misfit)
 
 
 def cold_stages(sections, n_sections):

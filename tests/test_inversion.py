@@ -3,8 +3,9 @@
 Protects: recovery of q from exact markers (warm-started runs side by side, and
 independent frames from a straight start, curled arms included), exactness at zero
 curvature, occluded markers masked (the frames they leave undetermined reported, and a
-run whose first frames are hidden started cold on its first covered one), the
-reprojection RMSE per marker, the refusal of too few markers, and shape errors.
+run whose first frames are hidden started cold on its first covered one; a frame the
+solve cannot fit not determined either), the reprojection RMSE per marker, the refusal
+of too few markers, and shape errors.
 """
 
 import jax
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxsoft
-from jaxsoft.inversion import covered, invert_markers, reprojection_rmse
+from jaxsoft.inversion import MAX_MISFIT, covered, invert_markers, reprojection_rmse
 from jaxsoft.observe import Calibration, Markers, Pose, coordinate_sections, observe
 
 MODEL = jaxsoft.PCC(n_sections=3)
@@ -97,6 +98,17 @@ def test_a_run_starts_cold_on_its_first_covered_frame():
     np.testing.assert_array_equal(result.determined(), ~hidden)
     assert np.isnan(result.determined_q()[hidden]).all()
     assert covered(np.isfinite(y), coordinate_sections((MARKERS,), 3), 3).tolist() == (~hidden).tolist()
+
+
+def test_a_frame_the_solve_cannot_fit_is_not_determined():
+    """A frame whose m2 is 20 cm (200 noise stds) off the others' arm: its RMS weighted
+    residual (`misfit`) is above `MAX_MISFIT`, so it is not determined; the others fit."""
+    y = np.asarray(seen(trajectory())).copy()
+    y[30, 2] += 0.2
+    result = invert_markers(MODEL, y, (MARKERS,), Q0, TRACKER, noise_std=np.full(8, 1e-3))
+    misfit = np.asarray(result.misfit)
+    assert misfit[30] > MAX_MISFIT and np.all(np.delete(misfit, 30) < 1e-6)
+    np.testing.assert_array_equal(np.flatnonzero(~result.determined()), [30])
 
 
 def test_reprojection_rmse_per_marker():

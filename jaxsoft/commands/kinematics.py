@@ -30,7 +30,7 @@ def run(args) -> int:
     import numpy as np
 
     from jaxsoft.experiment import invert_experiment, load_experiment
-    from jaxsoft.inversion import MAX_CONDITION
+    from jaxsoft.inversion import MAX_CONDITION, MAX_MISFIT
     from jaxsoft.io import column_names, write_atomic, write_json
 
     log = load_experiment(args.log)
@@ -40,8 +40,8 @@ def run(args) -> int:
         if target.exists() and not args.force:
             raise FileExistsError(f"{target} exists (use --force to overwrite)")
     result, rmse = invert_experiment(log)
-    q, cond = result.determined_q(MAX_CONDITION), np.asarray(result.cond)
-    undetermined = np.flatnonzero(~result.determined(MAX_CONDITION))
+    q, cond = result.determined_q(), np.asarray(result.cond)
+    undetermined = np.flatnonzero(~result.determined())
     n = log.n_sections
     header = column_names(n)[: 2 * n + 1] + ["cond"]
     table = np.concatenate([log.t[:, None], q, cond[:, None]], axis=1)
@@ -54,12 +54,13 @@ def run(args) -> int:
         "units": {"marker": "m", "theta": "rad"},
         "undetermined_frames": undetermined.tolist(),
         "max_condition": MAX_CONDITION,
+        "max_misfit": MAX_MISFIT,
     }
     write_json(targets[1], summary, force=args.force)
     print("reprojection RMSE: " + ", ".join(f"{k} {v * 1e3:.3g} mm" if not k.endswith("theta") else
                                             f"{k} {v:.3g} rad" for k, v in rmse.items()))  # fmt: skip
     if undetermined.size:
-        print(f"{undetermined.size} frame(s) not determined (too many markers occluded), first: "
+        print(f"{undetermined.size} frame(s) not determined (too many markers occluded, or no solution near the markers), first: "
               f"{undetermined[:5].tolist()}", file=sys.stderr)  # fmt: skip
     print(f"wrote {len(targets)} files to {out}", file=sys.stderr)
     return 0
