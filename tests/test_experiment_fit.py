@@ -107,16 +107,18 @@ def test_recovers_everything_from_three_times_off(experiment):
     np.testing.assert_allclose(fit.values["gain"], GAIN, rtol=0.02)
 
 
-def test_an_occluded_log_is_fitted_as_well(experiment):
-    """20 % of the marker samples hidden in gaps of 50 ms (`Occlusion`; a third of the
-    frames leave a section undetermined, their joints bridged for the start): from 3x off,
-    the fit still converges to chi^2/dof near 1 with kb and the gains within 3.29 standard
+@pytest.mark.parametrize("fraction, gap_s, seed", [(0.2, 0.05, 1), (0.25, 0.08, 2)])
+def test_an_occluded_log_is_fitted_as_well(experiment, fraction, gap_s, seed):
+    """20 % of the marker samples hidden in gaps of 50 ms, or 25 % in gaps of 80 ms
+    (`Occlusion`; a third or more of the frames leave a section undetermined: bridged for
+    the segments' starts, their smoothing windows left out of the equation error): from 3x
+    off, the fit converges to chi^2/dof near 1 with kb and the gains within 3.29 standard
     errors of the truth."""
     log, _ = experiment
-    mask = Occlusion(0.2, 0.05).mask(log.t.size, log.sensors, 2, OBS_DT, seed=1)
+    mask = Occlusion(fraction, gap_s).mask(log.t.size, log.sensors, 2, OBS_DT, seed=seed)
     occluded = dataclasses.replace(log, y=np.where(mask, np.nan, log.y))
     inversion, _ = invert_experiment(occluded)
-    assert 0.2 < 1 - inversion.determined().mean() < 0.5
+    assert 0.2 < 1 - inversion.determined().mean() < 0.6
     fit = fit_experiment(
         occluded, start=off_start(), channels={"gain": GAIN * 1.5, "lag": LAG * 3}, free=FREE
     )

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.identify.smoothing import savgol, smoothed_states, smoothing_window
+from jaxsoft.identify.smoothing import bridged, savgol, smoothed_states, smoothing_window
 from jaxsoft.params import Params, field_shape, field_size
 
 MAX_ROWS = 2000  # samples used per fit (evenly strided): enough for a starting point
@@ -86,7 +86,9 @@ def _offsets(n):
 def initialize(model, logs, free, base, window_s=0.05, inputs=None, gains=None):
     """Equation-error estimate of the free fields.
 
-    **Arguments:** `model`; `logs`: list of `Log`; `free`: a `FreeSet`; `base`: `Params`
+    **Arguments:** `model`; `logs`: list of `Log` (rows of NaN `q`: frames a kinematic
+    inversion did not determine, bridged for the smoothing; the samples whose smoothing
+    window holds one are left out); `free`: a `FreeSet`; `base`: `Params`
     holding the fixed values (and fallbacks); `inputs`: optional, per log `(T, 2N, K)` the
     generalized forces of each input channel at unit gain (the log's `tau` is then the
     rest), whose gains `(K,)` are estimated too (`gains`: their fallbacks, default 1).
@@ -97,13 +99,21 @@ def initialize(model, logs, free, base, window_s=0.05, inputs=None, gains=None):
     linear_base = base.replace(**{name: 0.0 for name in PRODUCTS if name in free_names})
     blocks_y, blocks_1, blocks_c, blocks_u = [], [], [], []
     for log in logs:
-        q, qd, qdd = smoothed_states(log.q, log.dt, window_s)
+        unseen = ~np.all(np.isfinite(log.q), axis=1)  # frames an inversion did not determine
+        q, qd, qdd = smoothed_states(bridged(log.q, log.t), log.dt, window_s)
         if log.qd is not None:
             window = smoothing_window(log.dt, window_s)
             qd = savgol(log.qd, window, min(4, window - 2), 0, log.dt)
             qdd = savgol(log.qd, window, min(4, window - 2), 1, log.dt)
         half = smoothing_window(log.dt, window_s) // 2
         rows = np.arange(half, log.t.shape[0] - half)
+        near = np.convolve(unseen, np.ones(2 * half + 1), mode="same") > 0  # a window holding one
+        rows = rows[~near[rows]]
+        if not rows.size:
+            raise ValueError(
+                f"equation error: every sample of {log.source} is within {half} samples of a frame whose joints "
+                "are not determined (too many markers occluded)"
+            )
         rows = rows[:: max(1, math.ceil(rows.size / MAX_ROWS))]
         phi1, phic = _regressors(model, linear_base, *(jnp.asarray(x[rows]) for x in (q, qd, qdd)))
         blocks_y.append(log.tau[rows])

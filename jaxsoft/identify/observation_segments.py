@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsoft.actuation import effective_inputs, generalized_force
-from jaxsoft.identify.smoothing import smoothed_states
+from jaxsoft.identify.smoothing import bridged, smoothed_states
 from jaxsoft.io import Log
 
 
@@ -82,13 +82,14 @@ def initial_states(q_frames, t_frames, segments, dt_u, window_s=0.05):
 
 def joint_log(log, inversion, run, channels):
     """The experiment in joint space, for the equation-error start: `(Log, inputs)`, the
-    `Log` holding the inverted `q` per frame (the frames it does not determine `bridged`)
-    and as `tau` the channels' offsets through the actuators, `inputs` `(F, 2N, K)` each
-    channel's generalized force at unit gain (its raw input through the lag) at the frame
-    times: `tau + inputs @ gain` is the generalized force."""
+    `Log` holding the inverted `q` per frame (NaN where the inversion does not determine
+    it: the equation error leaves those frames' windows out) and as `tau` the channels'
+    offsets through the actuators, `inputs` `(F, 2N, K)` each channel's generalized force
+    at unit gain (its raw input through the lag) at the frame times: `tau + inputs @ gain`
+    is the generalized force."""
     n, k = log.n_sections, int(run.u.shape[1])
     t = np.asarray(run.t_obs, float)
-    q = bridged(inversion.determined_q(), t)
+    q = inversion.determined_q()
     unit = dataclasses.replace(channels, gain=jnp.ones(k), offset=jnp.zeros(k))
     u = np.asarray(effective_inputs(run.u, run.dt_u, unit))
     t_u = np.arange(u.shape[0]) * float(run.dt_u)
@@ -102,17 +103,6 @@ def joint_log(log, inversion, run, channels):
     return Log(
         t=t, q=np.asarray(q), tau=np.asarray(tau), qd=None, meta=log.meta, source=log.source
     ), per_channel
-
-
-def bridged(q, t):
-    """`q` `(F, C)` at times `t` with its NaN entries (occluded frames) linearly interpolated."""
-    q = np.asarray(q, float).copy()
-    for j in range(q.shape[1]):
-        bad = ~np.isfinite(q[:, j])
-        if bad.all():
-            raise ValueError("fit_experiment: the kinematic inversion gave no finite joint values")
-        q[bad, j] = np.interp(t[bad], t[~bad], q[~bad, j])
-    return q
 
 
 @functools.partial(jax.jit, static_argnums=0)

@@ -45,3 +45,14 @@ def estimate_noise(q, dt, window_s=0.05, order=4):
     half = window // 2
     centre = savgol_coeffs(window, order)[half]
     return np.std((q - smooth)[half:-half], axis=0) / np.sqrt(1.0 - centre)
+
+
+def bridged(q, t):
+    """`q` `(F, C)` at times `t` with its NaN entries (occluded frames) linearly interpolated."""
+    q = np.asarray(q, float).copy()
+    for j in range(q.shape[1]):
+        bad = ~np.isfinite(q[:, j])
+        if bad.all():
+            raise ValueError("the kinematic inversion gave no finite joint values (every frame occluded?)")
+        q[bad, j] = np.interp(t[bad], t[~bad], q[~bad, j])
+    return q
