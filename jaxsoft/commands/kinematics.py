@@ -13,9 +13,6 @@ from jaxsoft.commands._common import (
     sidecars_for,
 )
 
-# Frames whose weighted Jacobian is worse conditioned than this are reported as not determined.
-MAX_CONDITION = 1e8
-
 
 def register(subparsers):
     parser = subparsers.add_parser(
@@ -40,6 +37,7 @@ def run(args) -> int:
     import numpy as np
 
     from jaxsoft.experiment import invert_experiment, load_experiment
+    from jaxsoft.inversion import MAX_CONDITION, MAX_MISFIT
     from jaxsoft.io import column_names, write_atomic, write_json
 
     log = load_experiment(args.log, sidecars_for([args.log], args.sidecar)[0])
@@ -49,9 +47,8 @@ def run(args) -> int:
         if target.exists() and not args.force:
             raise FileExistsError(f"{target} exists (use --force to overwrite)")
     result, rmse = invert_experiment(log)
-    q, cond = np.array(result.q), np.asarray(result.cond)
-    undetermined = np.flatnonzero(~(cond <= MAX_CONDITION))
-    q[undetermined] = np.nan
+    q, cond = result.determined_q(), np.asarray(result.cond)
+    undetermined = np.flatnonzero(~result.determined())
     n = log.n_sections
     header = column_names(n)[: 2 * n + 1] + ["cond"]
     table = np.concatenate([log.t[:, None], q, cond[:, None]], axis=1)
@@ -64,12 +61,13 @@ def run(args) -> int:
         "units": {"marker": "m", "theta": "rad"},
         "undetermined_frames": undetermined.tolist(),
         "max_condition": MAX_CONDITION,
+        "max_misfit": MAX_MISFIT,
     }
     write_json(targets[1], summary, force=args.force)
     print("reprojection RMSE: " + ", ".join(f"{k} {v * 1e3:.3g} mm" if not k.endswith("theta") else
                                             f"{k} {v:.3g} rad" for k, v in rmse.items()))  # fmt: skip
     if undetermined.size:
-        print(f"{undetermined.size} frame(s) not determined (too many markers occluded), first: "
+        print(f"{undetermined.size} frame(s) not determined (too many markers occluded, or no solution near the markers), first: "
               f"{undetermined[:5].tolist()}", file=sys.stderr)  # fmt: skip
     print(f"wrote {len(targets)} files to {out}", file=sys.stderr)
     return 0

@@ -434,7 +434,7 @@ def _start(log, model, run, segments, params, channels, free, initialize, window
             warnings = [w for w in warnings if not w.startswith("equation error: damping")] + [note]
         if with_gains:
             channels = dataclasses.replace(channels, gain=jnp.asarray(estimate.gains))
-    states = initial_states(inversion.q, run.t_obs, segments, float(run.dt_u), window_s)
+    states = initial_states(inversion.determined_q(), run.t_obs, segments, float(run.dt_u), window_s)
     return params, channels, warnings, states
 
 
