@@ -203,3 +203,194 @@ def test_segments_spread_over_two_devices_keep_their_types():
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.split() == ["2", "int32", "[0,", "250,", "500,", "500]", "12.0", "2"], done.stdout
+
+
+def _observed(t_obs, n_u=11, dt_u=0.125):
+    """A stand-in `ObservedRun` for `cut_segments`: `n_u` input samples every `dt_u` s,
+    frames at `t_obs` with y = (frame index, -frame index) and weight = frame index + 1."""
+    from types import SimpleNamespace
+
+    index = np.arange(len(t_obs), dtype=float)[:, None]
+    return SimpleNamespace(u=np.zeros((n_u, 2)), dt_u=dt_u, t_obs=np.asarray(t_obs, float),
+                           y=np.hstack([index, -index]), weight=np.hstack([index, index]) + 1.0)  # fmt: skip
+
+
+def test_segments_share_their_ends_and_take_each_frame_once():
+    """11 inputs every 1/8 s in segments of 4 samples: starts 0, 3, 6 and one more ending at
+    the last sample (7); a frame on a shared end goes to the later segment, one on the last
+    sample to the last segment, frames past the inputs nowhere. Times count from the
+    segment's start; padding has weight 0."""
+    from jaxsoft.identify.observation_segments import cut_segments
+
+    t_obs = [0.0, 0.1, 0.25, 0.375, 0.5, 0.75, 1.0, 1.125, 1.25, 1.3]
+    seg = cut_segments(_observed(t_obs), 0.375)
+    assert seg.length == 4 and seg.count == 4
+    assert seg.start.tolist() == [0, 3, 6, 7] and seg.start.dtype == jnp.int32
+    frames = [[0, 1, 2], [3, 4], [5, 6], [7, 8]]
+    for s, f in enumerate(frames):
+        np.testing.assert_array_equal(seg.t[s, : len(f)], np.asarray(t_obs)[f] - 0.125 * seg.start[s].item())
+        np.testing.assert_array_equal(seg.y[s, : len(f), 0], f)
+        np.testing.assert_array_equal(seg.weight[s, : len(f), 1], np.asarray(f) + 1.0)
+        assert not np.any(seg.weight[s, len(f) :]) and not np.any(seg.y[s, len(f) :])
+    assert seg.t.shape == (4, 3) and seg.y.shape == seg.weight.shape == (4, 3, 2)
+
+
+def test_segments_place_frames_at_their_delayed_times_and_clip_their_length():
+    """The delay moves each frame back in time for the cut (not its stored time); a frame
+    a hair before the first input sample still counts; segment lengths are at least 2
+    samples and at most the whole input; no frame inside the inputs is an error."""
+    from jaxsoft.identify.observation_segments import cut_segments
+
+    # Delayed by 1/8 s: the frame at 0.1 s falls before the inputs, 0.45 s in the first
+    # segment (not the second), 1.3 s in the last (not past the inputs).
+    seg = cut_segments(_observed([0.1, 0.45, 1.3]), 0.375, delay=0.125)
+    assert seg.start.tolist() == [0, 3, 6, 7]
+    np.testing.assert_array_equal(seg.t[:, 0], [0.45, 0.0, 0.0, 1.3 - 0.875])
+    np.testing.assert_array_equal(seg.weight[:, 0, 0], [2.0, 0.0, 0.0, 3.0])
+    np.testing.assert_array_equal(cut_segments(_observed([-1e-12, 0.5]), 0.375).weight[:, 0, 0], [1, 2, 0, 0])
+    whole = cut_segments(_observed([0.0, 1.25]), 10.0)
+    assert whole.length == 11 and whole.start.tolist() == [0]
+    np.testing.assert_array_equal(whole.t[0], [0.0, 1.25])
+    short = cut_segments(_observed([0.0]), 0.01)
+    assert short.length == 2 and short.start.tolist() == list(range(10))
+    with pytest.raises(ValueError, match="no observation falls within the inputs"):
+        cut_segments(_observed([1.3, 1.5]), 0.375)
+
+
+def test_bridged_frames_interpolate_the_occluded_joints():
+    from jaxsoft.identify.observation_segments import bridged
+
+    t = np.array([0.0, 1.0, 2.0, 4.0])
+    q = np.array([[0.0, 1.0], [np.nan, 2.0], [2.0, np.nan], [6.0, 5.0]])
+    np.testing.assert_array_equal(bridged(q, t), [[0.0, 1.0], [1.0, 2.0], [2.0, 3.0], [6.0, 5.0]])
+    assert np.isnan(q[1, 0])  # the caller's array is left as it was
+    with pytest.raises(ValueError, match="no finite joint values"):
+        bridged(np.array([[0.0, np.nan], [1.0, np.nan]]), t[:2])
+
+
+def test_segment_start_states_are_the_smoothed_joints_and_rates_at_each_start():
+    """Joints quadratic in time (Savitzky-Golay of order 4 is exact on them), one frame
+    occluded: each start state is `[q, qd]` at the segment's first input sample."""
+    from types import SimpleNamespace
+
+    from jaxsoft.identify.observation_segments import initial_states
+
+    t = np.arange(40) * 0.01
+    a, b, c = (
+        np.array([0.3, 0.2, 1.0, -2.0]),
+        np.array([0.1, -0.2, 3.0, 0.5]),
+        np.array([0.5, 1.0, -4.0, 2.0]),
+    )
+    q = a + b * t[:, None] + c * t[:, None] ** 2
+    q[17, 2] = np.nan
+    segments = SimpleNamespace(start=np.array([0, 25, 60, 175]))
+    out = initial_states(q, t, segments, 0.002)
+    at = segments.start[:, None] * 0.002
+    expected = np.hstack([a + b * at + c * at**2, b + 2 * c * at])
+    # The interpolation between frames is linear: exact at frame times, within c dt^2 / 4 else.
+    np.testing.assert_allclose(out, expected, atol=1e-4)
+    np.testing.assert_allclose(out[[0, 2]], expected[[0, 2]], atol=1e-9)
+
+
+def test_joint_log_forces_are_linear_in_the_gain_and_the_offset():
+    """`tau + inputs @ gain` is the generalized force of the effective inputs (gain, offset
+    and lag applied) at the frame times, on the inverted joints with occluded frames
+    bridged; the log keeps the frames' times, the meta and the source."""
+    from types import SimpleNamespace
+
+    import jax
+
+    from jaxsoft.actuation import effective_inputs, generalized_force
+    from jaxsoft.identify.observation_segments import joint_log
+
+    rng = np.random.default_rng(1)
+    actuators = (Tendon(jnp.asarray(0.03), 0), Tendon(jnp.asarray(-0.03), 1))
+    run = SimpleNamespace(u=10.0 + rng.normal(size=(101, 2)), dt_u=0.002, t_obs=0.003 + np.arange(20) * 0.01,
+                          actuators=actuators)  # fmt: skip
+    log = SimpleNamespace(n_sections=2, meta={"n_sections": 2}, source="arm.csv")
+    q = np.array([0.35, 0.34, 0.5, -0.8]) + 0.05 * rng.normal(size=(20, 4))
+    occluded = q.copy()
+    occluded[5, 1] = np.nan
+    channels = Channels(jnp.array([0.8, 1.3]), jnp.array([0.5, -0.2]), jnp.array([0.03, 0.01]))
+    joints, inputs = joint_log(log, SimpleNamespace(q=occluded), run, channels)
+    q[5, 1] = (q[4, 1] + q[6, 1]) / 2
+    np.testing.assert_allclose(joints.q, q, rtol=1e-12)
+    np.testing.assert_array_equal(joints.t, run.t_obs)
+    assert joints.meta is log.meta and joints.source == "arm.csv" and joints.qd is None
+    assert inputs.shape == (20, 4, 2)
+    u = np.asarray(effective_inputs(jnp.asarray(run.u), run.dt_u, channels))
+    u_t = np.stack([np.interp(run.t_obs, np.arange(101) * run.dt_u, u[:, j]) for j in range(2)], axis=1)
+    expected = jax.vmap(lambda a, b: generalized_force(2, a, b, actuators))(jnp.asarray(q), jnp.asarray(u_t))
+    total = joints.tau + np.einsum("fjk,k->fj", inputs, channels.gain)
+    np.testing.assert_allclose(total, expected, rtol=1e-9, atol=1e-9 * float(np.abs(expected).max()))
+
+
+def test_start_params_take_the_sidecar_under_the_given_fields():
+    """Mass and rest lengths from the sidecar (gravity 9.81 unless it says), the given
+    fields over them, a `Params` as it is; what is missing is named, in order."""
+    from types import SimpleNamespace
+
+    from jaxsoft.identify.observation_fit import start_params
+
+    log = SimpleNamespace(meta={"section_mass_kg": [0.3, 0.2], "section_lengths_m": [0.35, 0.3]})
+    params = start_params(log, {"kb": [1.0, 0.5], "ke": [900.0, 800.0], "damping": 0.1, "mass": [0.4, 0.1]})
+    np.testing.assert_array_equal(params.mass, [0.4, 0.1])
+    np.testing.assert_array_equal(params.rest_length, [0.35, 0.3])
+    np.testing.assert_array_equal(params.kb, [1.0, 0.5])
+    assert float(params.gravity) == 9.81
+    log.meta["gravity_m_s2"] = 0.0
+    assert float(start_params(log, {"kb": 1.0, "ke": 900.0, "damping": 0.1}).gravity) == 0.0
+    assert start_params(log, TRUE) is TRUE
+    with pytest.raises(ValueError, match=r"give start values for \['mass', 'rest_length', 'ke'\]"):
+        start_params(SimpleNamespace(meta={}), {"kb": 1.0, "damping": 0.1})
+
+
+def test_observation_fit_intervals_and_summary():
+    """Fields fitted as they are get `value +- z sd` (z = 1.96), the others a log-normal
+    interval `value / f .. value f` with `f = exp(z sd / value)`; the summary gives each entry
+    its interval, or says it was held at a bound."""
+    from jaxsoft.identify.observation_fit import ObservationFit
+    from jaxsoft.identify.uncertainty import Z95
+
+    values = {"kb": np.array([2.0, 4.0]), "delay": np.array([0.01])}
+    std = {"kb": np.array([0.2, 0.4]), "delay": np.array([0.001])}
+    fit = ObservationFit(None, None, None, values, std, ["kb[1]", "kb[2]", "delay"], 1.0, 1.0, 3, True, "",
+                         0.1, np.zeros((1, 8)), [], 1, linear=("delay",),
+                         at_bound={"kb": np.array([False, True])})  # fmt: skip
+    low, high = fit.interval95("delay")
+    np.testing.assert_allclose([low[0], high[0]], [0.01 - Z95 * 0.001, 0.01 + Z95 * 0.001], rtol=1e-12)
+    low, high = fit.interval95("kb")
+    factor = np.exp(Z95 * 0.1)
+    np.testing.assert_allclose(low, values["kb"] / factor, rtol=1e-12)
+    np.testing.assert_allclose(high, values["kb"] * factor, rtol=1e-12)
+    lines = fit.summary().splitlines()
+    assert lines[0] == f"         kb[1] = 2  (95 %: {2 / factor:.6g} to {2 * factor:.6g})"
+    assert lines[1] == "         kb[2] = 4  (at a bound: held there, no interval)"
+    assert lines[2] == f"         delay = 0.01  (95 %: {0.01 - Z95 * 0.001:.6g} to {0.01 + Z95 * 0.001:.6g})"
+
+
+def test_observation_problem_bounds_default_to_a_range_around_the_start():
+    """Log-fitted entries stay within a factor 1e4 of their start, those fitted as they are
+    are unbounded; given bounds (SI, None for none) replace that; a bound on a fixed field
+    is refused."""
+    from types import SimpleNamespace
+
+    from jaxsoft.identify.observation_fit import make_observation_problem
+    from jaxsoft.observe import Calibration
+
+    run = SimpleNamespace(u=np.zeros((5, 2)))
+    channels = Channels(jnp.array([0.8, 1.2]), jnp.array([0.1, -0.1]), jnp.array([0.02, 0.03]))
+    args = (MODEL, TRUE, channels, Calibration.identity(), run, None, ("kb", "offset", "lag"))
+    problem = make_observation_problem(*args)
+    theta = np.concatenate([np.log(TRUE.kb), [0.1, -0.1], np.log([0.02, 0.03])])
+    reach = np.log(1e4)
+    np.testing.assert_allclose(problem.lower, np.where([0, 0, 1, 1, 0, 0], -np.inf, theta - reach), rtol=1e-12)
+    np.testing.assert_allclose(problem.upper, np.where([0, 0, 1, 1, 0, 0], np.inf, theta + reach), rtol=1e-12)
+    assert problem.free_states and np.all(np.isnan(problem.prior_mean)) and np.all(np.isnan(problem.prior_std))
+    bounded = make_observation_problem(*args, bounds={"kb": (0.5, None), "offset": (None, 2.0)})
+    np.testing.assert_allclose(bounded.lower[:4], [np.log(0.5), np.log(0.5), -np.inf, -np.inf], rtol=1e-12)
+    np.testing.assert_allclose(bounded.upper[:4], [np.inf, np.inf, 2.0, 2.0], rtol=1e-12)
+    np.testing.assert_allclose(bounded.lower[4:], problem.lower[4:], rtol=1e-12)
+    assert not make_observation_problem(*args, free_states=False).free_states
+    with pytest.raises(ValueError, match="bounds given for 'ke', which is not free"):
+        make_observation_problem(*args, bounds={"ke": (1.0, 2.0)})
