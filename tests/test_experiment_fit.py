@@ -93,6 +93,11 @@ def test_recovers_everything_from_three_times_off(experiment):
     fit = fit_experiment(log, start=off_start(), channels={"gain": GAIN * 1.5, "lag": LAG * 3}, free=FREE)
     assert fit.converged, fit.message
     assert 0.8 < fit.chi2_dof < 1.2, fit.chi2_dof
+    # The equation error on the inverted markers cannot see the extension damping: only
+    # those two entries start from the fallback.
+    assert [w[: w.index(":", 16)] for w in fit.warnings if "undetermined" in w] == [
+        "equation error: damping[1, 2] undetermined"
+    ], fit.warnings
     start = {name: getattr(TRUE, name) for name in ("kb", "ke", "rest_length", "damping")}
     best = fit_experiment(log, start=start, channels={"gain": GAIN, "lag": LAG}, free=FREE, initialize=False)
     for name, value in truth().items():
@@ -383,10 +388,10 @@ def test_observation_problem_bounds_default_to_a_range_around_the_start():
     args = (MODEL, TRUE, channels, Calibration.identity(), run, None, ("kb", "offset", "lag"))
     problem = make_observation_problem(*args)
     theta = np.concatenate([np.log(TRUE.kb), [0.1, -0.1], np.log([0.02, 0.03])])
-    reach = np.log(1e4)
-    np.testing.assert_allclose(problem.lower, np.where([0, 0, 1, 1, 0, 0], -np.inf, theta - reach), rtol=1e-12)
-    np.testing.assert_allclose(problem.upper, np.where([0, 0, 1, 1, 0, 0], np.inf, theta + reach), rtol=1e-12)
-    assert problem.free_states and np.all(np.isnan(problem.prior_mean)) and np.all(np.isnan(problem.prior_std))
+    reach, linear = np.log(1e4), np.array([0, 0, 1, 1, 0, 0], bool)
+    np.testing.assert_allclose(problem.lower, np.where(linear, -np.inf, theta - reach), rtol=1e-12)
+    np.testing.assert_allclose(problem.upper, np.where(linear, np.inf, theta + reach), rtol=1e-12)
+    assert problem.free_states and np.isnan(problem.prior_mean).all() and np.isnan(problem.prior_std).all()
     bounded = make_observation_problem(*args, bounds={"kb": (0.5, None), "offset": (None, 2.0)})
     np.testing.assert_allclose(bounded.lower[:4], [np.log(0.5), np.log(0.5), -np.inf, -np.inf], rtol=1e-12)
     np.testing.assert_allclose(bounded.upper[:4], [np.inf, np.inf, 2.0, 2.0], rtol=1e-12)
@@ -394,3 +399,14 @@ def test_observation_problem_bounds_default_to_a_range_around_the_start():
     assert not make_observation_problem(*args, free_states=False).free_states
     with pytest.raises(ValueError, match="bounds given for 'ke', which is not free"):
         make_observation_problem(*args, bounds={"ke": (1.0, 2.0)})
+
+
+def test_the_start_lag_grid_holds_the_given_lag_and_spreads_evenly_in_log():
+    """The equation-error start tries the given lag itself (factor 1: a right lag is kept
+    as it is) and factors evenly spaced in log, as many below as above, up to 10x off."""
+    from jaxsoft.identify.observation_fit import LAG_GRID
+
+    grid = np.log10(LAG_GRID)
+    np.testing.assert_allclose(grid, -grid[::-1], atol=1e-12)
+    assert np.any(np.abs(grid) < 1e-12) and grid[0] == pytest.approx(-1.0) and grid[-1] == pytest.approx(1.0)
+    np.testing.assert_allclose(np.diff(grid), grid[1] - grid[0], rtol=1e-9)

@@ -39,7 +39,8 @@ DT_U, T1 = 1 / 500, 0.4
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
+def log(tmp_path_factory):
+    """The synthetic experiment written to files and read back (`ExperimentLog`)."""
     t_u = np.arange(round(T1 / DT_U) + 1) * DT_U
     u = (10.0 + 5.0 * np.sin(2 * np.pi * 2.0 * t_u))[:, None]
     markers = Markers.create((0, 1), (1.0, 1.0), [[0.0, 0.0], [0.0, 0.01]])
@@ -48,7 +49,11 @@ def run(tmp_path_factory):
                               channels=CHANNELS, calibration=CALIBRATION, n_sub=2)  # fmt: skip
     path = tmp_path_factory.mktemp("exp") / "arm.csv"
     write_experiment(path, t, y, META, t_u=t_u, u=u)
-    log = load_experiment(path)
+    return load_experiment(path)
+
+
+@pytest.fixture(scope="module")
+def run(log):
     actuators, _ = actuators_from_meta(log.meta, 2, "test")
     return ObservedRun.of(log, actuators)
 
@@ -127,7 +132,42 @@ def test_fit_recovers_the_tracker_calibration(run):
     fit = fit_observations(MODEL, PARAMS, CHANNELS, off, Y0, run, free=("base", "angle", "delay"), n_sub=2)
     truth = {"base": CALIBRATION.base, "angle": CALIBRATION.angle, "delay": CALIBRATION.delay}
     for name, value in truth.items():
-        np.testing.assert_allclose(fit.values[name], np.atleast_1d(np.asarray(value)), atol=1e-6, err_msg=name)
+        np.testing.assert_allclose(
+            fit.values[name], np.atleast_1d(np.asarray(value)), atol=1e-6, err_msg=name
+        )
         low, high = fit.interval95(name)
         assert np.all((low <= value) & (value <= high)) and np.all(high - low < 1e-3), name
     assert fit.labels == ["base[1]", "base[2]", "angle", "delay"]
+
+
+def test_open_loop_observations_predict_the_log_from_the_fitted_start(log):
+    """At the truth the open loop from the first segment's state is the log; each channel's
+    noise is the sidecar's, 1 for a channel never seen."""
+    from types import SimpleNamespace
+
+    from jaxsoft.identify.observation_fit import open_loop_observations
+
+    fit = SimpleNamespace(params=PARAMS, channels=CHANNELS, calibration=CALIBRATION, states=np.asarray(Y0)[None],
+                          n_sub=2)  # fmt: skip
+    unseen = dataclasses.replace(log, y=log.y.copy())
+    unseen.y[:, 3] = np.nan
+    y, status, noise = open_loop_observations(fit, unseen, MODEL)
+    assert int(status.code) == 0 and y.shape == log.y.shape
+    np.testing.assert_allclose(y, log.y, rtol=0, atol=1e-6)  # 1 um: 1e-3 noise stds
+    np.testing.assert_allclose(noise, [1e-3, 1e-3, 1e-3, 1.0], rtol=1e-12)
+
+
+def test_an_entry_the_data_push_past_a_bound_is_held_there_without_an_interval(run):
+    """kb >= 0.8 N m^2 with kb_2 = 0.6 in truth: kb_2 ends on the bound, reported there
+    (no interval); kb_1 is fitted as usual."""
+    from jaxsoft.identify.observation_fit import make_observation_problem, solve
+    from jaxsoft.identify.observation_segments import cut_segments
+
+    segments = cut_segments(run, float(run.dt_u) * (run.u.shape[0] - 1), float(CALIBRATION.delay))
+    problem = make_observation_problem(MODEL, PARAMS, CHANNELS, CALIBRATION, run, segments, ("kb",), False,
+                                       bounds={"kb": (0.8, None)})  # fmt: skip
+    theta = np.log([1.0, 0.9])
+    fit = solve(problem, theta, np.asarray(Y0)[None], n_sub=2, max_iter=10)
+    assert fit.at_bound["kb"].tolist() == [False, True]
+    np.testing.assert_allclose(fit.values["kb"][1], 0.8, rtol=1e-12)
+    assert "kb[2] = 0.8  (at a bound: held there, no interval)" in fit.summary()
