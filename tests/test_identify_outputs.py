@@ -188,3 +188,145 @@ def test_the_fitted_start_sees_the_first_fit_window_s_both_ends_included(moving)
     assert float(dt) == pytest.approx(0.02) and n_sub == 3 and n_sub.dtype == np.int32
     assert fit_state_arguments(moving, noise, 3, fit_window_s=10.0)[1].shape[0] == 101  # the whole log
     assert fit_state_arguments(moving, noise, 3, fit_window_s=0.01)[1].shape[0] == 4  # at least 4
+
+
+# -- the fit's own steps, without a fit (identify/fit.py) --
+
+
+def test_fit_summary_has_a_line_per_free_entry():
+    result = fit_result()
+    result.ci95_low["damping"] = np.array([np.nan, 1.0])
+    lines = result.summary().splitlines()
+    assert lines[0] == f"{'parameter':<16}{'estimate':>14}{'std error':>12}{'95 % interval':>30}"
+    assert lines[1] == "kb[1]".ljust(16) + f"{2.0:14.6g}{0.1:12.3g}" + "   [1, 2]".rjust(30)
+    assert lines[2] == "damping[1]".ljust(16) + f"{1.0:14.6g}{0.01:12.3g}" + "   at bound".rjust(30)
+    assert lines[3].startswith("damping[2]      ") and lines[3].endswith("[1, 2]") and len(lines) == 4
+
+
+def test_fit_refuses_an_unknown_solver_jacobian_or_initial_state_before_any_work():
+    from jaxsoft.identify.fit import fit
+
+    with pytest.raises(ValueError, match=r"solver must be one of \('lm', 'optax'\), got 'bfgs'"):
+        fit("nowhere.csv", solver="bfgs")
+    with pytest.raises(ValueError, match="jacobian must be 'fd' or 'jvp', got 'ad'"):
+        fit("nowhere.csv", jacobian="ad")
+    with pytest.raises(ValueError, match=r"initial must be one of .*, got 'zero'"):
+        fit("nowhere.csv", initial="zero")
+
+
+def test_given_rest_length_comes_from_init_before_fixed():
+    from jaxsoft.identify.fit import _given_rest_length
+
+    assert _given_rest_length(None, None) is None and _given_rest_length({"kb": 1.0}, {}) is None
+    np.testing.assert_array_equal(_given_rest_length({"rest_length": [0.3]}, None), [0.3])
+    np.testing.assert_array_equal(_given_rest_length({"rest_length": [0.3]}, ONE), [0.35])
+    np.testing.assert_array_equal(_given_rest_length(ONE.replace(rest_length=[0.2]), {"kb": 1.0}), [0.2])
+
+
+def test_prediction_plan_lists_open_loops_held_out_ends_and_validation_logs(moving):
+    """Per fitted log its open loop and its held-out end (the last quarter, from the same
+    sample for every log), then each validation log with its own noise level."""
+    from jaxsoft.identify.fit import prediction_plan
+
+    short = Log(moving.t[:81], moving.q[:81], moving.tau[:81], moving.q[:81], moving.meta, "short")
+    noise = [np.array([1.0, 2.0]), np.array([3.0, 4.0])]
+    plan = prediction_plan([moving, short], noise, 0.25, True, [moving], None, 0.05)
+    assert [(kind, log.source) for kind, log, _ in plan] == [
+        ("open_loop", "moving"), ("holdout", "moving"), ("open_loop", "short"), ("holdout", "short"),
+        ("validation", "moving"),
+    ]  # fmt: skip
+    assert plan[0][1] is moving and plan[0][2] is noise[0] and plan[3][2] is noise[1]
+    for (_, held, _), log in ((plan[1], moving), (plan[3], short)):
+        np.testing.assert_array_equal(held.t, log.t[61:])  # round(81 * 0.75): the shortest log's split
+        np.testing.assert_array_equal(held.q, log.q[61:])
+        np.testing.assert_array_equal(held.tau, log.tau[61:])
+        assert held.meta is log.meta
+    assert plan[1][1].qd is None
+    np.testing.assert_array_equal(plan[3][1].qd, short.qd[61:])
+    assert plan[4][1].q.shape == moving.q.shape and plan[4][2].shape == (2,)
+    assert [kind for kind, _, _ in prediction_plan([moving], noise, 0.0, False, None, None, 0.05)] == []
+    given = prediction_plan([moving], noise, 0.0, False, [moving], [0.5, 0.25], 0.05)
+    np.testing.assert_array_equal(given[0][2], [0.5, 0.25])
+
+
+class _Stub:
+    """A stand-in `Problem` for `refine`: its sub-step count and `params` of theta."""
+
+    model = None
+    n_sub = 0
+
+    def params(self, theta):
+        return theta
+
+    def with_substeps(self, n_sub):
+        stub = _Stub()
+        stub.n_sub = n_sub
+        return stub
+
+
+@pytest.mark.parametrize(
+    "needed, passes, warning",
+    [
+        ([2, 2], [2], None),
+        ([2, 1], [2], None),
+        ([1, 3, 3, 3], [1, 3], "stiffer than the start: refitting with 3 RK4"),
+        ([1, 2, 2, 4, 4, 9], [1, 2, 4], "needs 9 RK4 sub-steps per sample, more than the 4 of the last of 3"),
+    ],
+)
+def test_refine_refits_with_more_substeps_at_most_three_times(monkeypatch, needed, passes, warning):
+    """Each pass solves with the sub-steps its start needs; it passes again only when the
+    estimate needs more, at most 3 passes in all, with a warning for each refit and one
+    when the last pass still needs more. History and iterations add up over the passes."""
+    from types import SimpleNamespace
+
+    from jaxsoft.identify import output_error
+    from jaxsoft.identify.fit import refine
+
+    counts = iter(needed)
+    monkeypatch.setattr(output_error, "substeps", lambda *a: (next(counts), 10.0 * len(seen)))
+    seen = []
+
+    def solve(problem, theta):
+        seen.append(problem.n_sub)
+        solution = SimpleNamespace(variables=theta + 1, history=[float(theta)], iterations=2)
+        return solution, f"normal {len(seen)}"
+
+    refined = refine(_Stub(), 0, [], solve, 0.5)
+    assert seen == passes and refined.problem.n_sub == passes[-1]
+    assert refined.history == list(map(float, range(len(passes)))) and refined.iterations == 2 * len(passes)
+    assert refined.normal == f"normal {len(passes)}" and refined.solution.variables == len(passes)
+    assert refined.omega == 10.0 * len(passes)
+    assert len(refined.warnings) == (warning is not None) * (len(passes) if "needs" in (warning or "") else 1)
+    assert warning is None or warning in refined.warnings[-1]
+
+
+def test_starting_point_takes_the_given_fields_clipped_into_the_bounds():
+    """With `init`, the free fields come from it (the others from the base), clipped into
+    the bounds, and there are no equation-error diagnostics."""
+    from types import SimpleNamespace
+
+    from jaxsoft.identify.fit import starting_point
+
+    free = FreeSet(("kb", "damping"), 1)
+    lower, upper = np.log([1.0, 0.5, 0.01]), np.log([3.0, 2.0, 0.1])
+    problem = SimpleNamespace(model=PCC(1), free=free, base=ONE, lower=lower, upper=upper)
+    start, warnings = starting_point(problem, [], {"kb": 5.0, "damping": [1.0, 0.001], "ke": 1.0}, 0.05)
+    np.testing.assert_allclose(start.params.kb, [3.0], rtol=1e-12)
+    np.testing.assert_allclose(start.params.damping, [1.0, 0.01], rtol=1e-12)
+    np.testing.assert_array_equal(start.params.ke, ONE.ke)
+    assert start.rank is None and start.condition is None and warnings == []
+
+
+def test_fit_has_the_defaults_of_the_problem_it_builds():
+    """`make_problem` takes its arguments "as for `fit`": each one `fit` passes on has the
+    same default in both (a user building the problem gets the fit's)."""
+    import inspect
+
+    from jaxsoft.identify.fit import fit
+    from jaxsoft.identify.problem import make_problem
+
+    ours = inspect.signature(fit).parameters
+    shared = [name for name in inspect.signature(make_problem).parameters if name not in ("logs", "n_sub")]
+    assert len(shared) == 12
+    for name in shared:
+        assert ours[name].default == inspect.signature(make_problem).parameters[name].default, name
