@@ -250,6 +250,75 @@ def test_fresh_run_removes_only_stale_files_of_a_previous_run(tmp_path):
     assert not list((tmp_path / "trajectories").iterdir())
 
 
+def test_state_round_trip_refuses_another_run_naming_what_differs(tmp_path):
+    """A saved state loads back as its arrays (fingerprint and format dropped), whatever the
+    fingerprint's key order; one of another run names the differing keys, sorted."""
+    path = storage.state_path(tmp_path, 1, 3)
+    assert path == tmp_path / "state_p1of3.npz"
+    fingerprint = {"seed": 3, "n_samples": 40, "dt": 1e-3}
+    storage.save_state(path, fingerprint, {"done": np.array(2), "lo": np.arange(3.0)})
+    with np.load(path) as data:
+        assert int(data["format"]) == storage.FORMAT == 2
+    loaded = storage.load_state(path, {"dt": 1e-3, "n_samples": 40, "seed": 3})
+    assert sorted(loaded) == ["done", "lo"] and int(loaded["done"]) == 2
+    np.testing.assert_array_equal(loaded["lo"], [0.0, 1.0, 2.0])
+    with pytest.raises(
+        ValueError, match=r"state_p1of3.npz: cannot resume, the saved run differs in n_samples, seed$"
+    ):
+        storage.load_state(path, {"seed": 4, "n_samples": 41, "dt": 1e-3})
+    with pytest.raises(ValueError, match=r"differs in t1$"):
+        storage.load_state(path, fingerprint | {"t1": 1.0})
+
+
+def test_stored_trajectories_come_back_in_sample_order(tmp_path):
+    """Chunks hold their samples' indices; the loader concatenates them by index (the time
+    grid once) and says when there are none."""
+    with pytest.raises(FileNotFoundError, match="store_trajectories=True"):
+        storage.load_trajectories(tmp_path)
+    t = np.array([0.0, 0.5])
+    for chunk, index in ((0, [2, 0]), (1, [3, 1])):
+        path = storage.trajectory_path(tmp_path, chunk)
+        assert path.name == f"chunk_00000{chunk}.npz" and path.parent.name == "trajectories"
+        storage.save_npz(
+            path, {"t": t, "index": np.array(index), "q": np.array(index)[:, None] * [1.0, 10.0]}
+        )
+    out = storage.load_trajectories(tmp_path)
+    np.testing.assert_array_equal(out["index"], [0, 1, 2, 3])
+    np.testing.assert_array_equal(out["q"], np.arange(4)[:, None] * [1.0, 10.0])
+    np.testing.assert_array_equal(out["t"], t)
+
+
+def test_run_plan_cuts_samples_into_units_calls_and_chunks():
+    """50 samples, batches of 8 on 2 devices, chunks of 16: 7 units (the last of 2 samples),
+    4 chunks of 2 units, one call of both devices per chunk; 3 processes share the chunks
+    as 0-0, 1-1, 2-3 (p * n_chunks // P)."""
+    plan = mc.run.RunPlan(50, 8, 16, ("cpu0", "cpu1"), 0, 1)
+    assert (plan.n_devices, plan.units_per_chunk, plan.n_units, plan.n_chunks) == (2, 2, 7, 4)
+    assert [list(plan.calls(c)) for c in range(4)] == [[0], [2], [4], [6]]
+    assert plan.units(4) == [(4, slice(0, 8)), (5, slice(8, 16))]
+    assert plan.units(6) == [(6, slice(0, 2))] and plan.units(4, stop=5) == [(4, slice(0, 8))]
+    assert plan.samples_in(range(4)) == 50 and plan.samples_in(range(1, 3)) == 32
+    assert plan.samples_in(range(3, 4)) == 2 and plan.samples_in(range(2, 2)) == 0
+    shares = [mc.run.RunPlan(50, 8, 16, ("cpu0",), p, 3).my_chunks for p in range(3)]
+    assert shares == [range(1), range(1, 2), range(2, 4)]
+    one = mc.run.RunPlan(50, 8, 32, ("cpu0",), 0, 1)
+    assert one.n_chunks == 2 and list(one.calls(1)) == [4, 5, 6]
+
+
+def test_automatic_batch_fits_the_memory_cap_and_the_run():
+    """The batch is capped by the host memory per unit, by 2048 on CPU (8192 on an
+    accelerator) and by the samples per device, and is at least 1."""
+    auto = mc.run._auto_batch
+    assert auto(10**6, 1, 6, 4, 8, "cpu") == 2048 and auto(10**6, 1, 6, 4, 8, "gpu") == 8192
+    per_sample = 1000 * (4 * 4 * 8 + 2 * 6 * 8)
+    assert auto(10**6, 1000, 6, 4, 8, "gpu") == 256 * 2**20 // per_sample
+    assert auto(100, 1, 6, 4, 8, "cpu", n_devices=3) == 34 and auto(1, 10**9, 6, 4, 8, "cpu") == 1
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match=f"batch_size must be a positive integer, got {bad!r}"):
+            mc.run._positive_int(bad, "batch_size")
+    assert mc.run._positive_int(3.0, "n") == 3
+
+
 def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
