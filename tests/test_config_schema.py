@@ -400,3 +400,77 @@ def test_help_config_prints_the_schema(capsys, command):
     expected = {"simulate": "dt          positive number; s; required", "identify": "holdout      number 0 <= x < 1",
                 "montecarlo": "sigma   (N,) numbers or one number, each positive; required"}[command]  # fmt: skip
     assert " ".join(expected.split()) in " ".join(text.split()), text  # columns widen with the keys
+
+
+def test_montecarlo_run_file_becomes_the_arguments_of_montecarlo(tmp_path):
+    """`mc.config.load`: the run table as keyword arguments (quantiles as a list), the
+    distributions built from the file, the nominal initial state, a sinusoid on the joint
+    asked for, with a per-sample amplitude when it has a distribution, and the controller
+    built from each sample's params or the nominal ones."""
+    import jax.numpy as jnp
+
+    from jaxsoft.mc.sampling import Normal, PerSample, Uniform
+
+    model, base, kwargs, plots = write_and_load(tmp_path, MONTECARLO, mc_config.load)
+    assert model.n_sections == 1 and plots == {"histograms": ["kappa1", "tip_z"]}
+    np.testing.assert_array_equal(base.ke, [50.0])
+    assert kwargs["quantiles"] == [0.1, 0.5, 0.9] and isinstance(kwargs["quantiles"], list)
+    assert kwargs["n_samples"] == 24 and kwargs["chunk_size"] == 8 and kwargs["dtype"] == "float32"
+    (dists,) = kwargs["param_dists"]
+    assert sorted(dists) == ["damping", "kb", "ke"] and isinstance(dists["ke"], Uniform)
+    np.testing.assert_array_equal(kwargs["q0"], [0.3, 0.5])
+    assert "qd0" not in kwargs and isinstance(kwargs["q0_dist"], Normal)
+    quarter = kwargs["inputs"](0.005)  # a quarter period: the amplitude, on joint 2 of 2
+    np.testing.assert_allclose(quarter, [0.0, 0.01], atol=1e-12)
+
+    initial = {"qd0": [0.1, 0.2], "qd0_dist": {"dist": "normal", "std": [0.0, 0.1]}}
+    inputs = {"kind": "sinusoid", "joint": 1, "period": 0.02, "phase": 1.0,
+              "amplitude_dist": {"dist": "uniform", "low": 1.0, "high": 2.0}}  # fmt: skip
+    config = replaced(replaced(MONTECARLO, ("initial",), initial), ("inputs",), inputs)
+    _, _, kwargs = write_and_load(tmp_path, config, mc_config.load)[:3]
+    np.testing.assert_array_equal(kwargs["qd0"], [0.1, 0.2])
+    assert "q0" not in kwargs and isinstance(kwargs["qd0_dist"], Normal)
+    assert isinstance(kwargs["inputs"], PerSample)
+    tau = kwargs["inputs"].fn(jax.random.key(0), base)(0.0)
+    assert tau[1] == 0.0 and 1.0 * np.sin(1.0) <= tau[0] <= 2.0 * np.sin(1.0)
+
+    target = {"kind": "computed_torque", "target": [0.3, 0.4], "kp": 50.0, "kv": 2.0}
+    for source in ("sample", "nominal"):
+        config = replaced(MONTECARLO, ("inputs",), target | {"model_params": source})
+        _, base, kwargs = write_and_load(tmp_path, config, mc_config.load)[:3]
+        other = base.replace(kb=jnp.asarray([1.0]))
+        controller = kwargs["inputs"].fn(jax.random.key(0), other)
+        np.testing.assert_array_equal(controller.desired(0.0), [0.3, 0.4])
+        assert float(controller.Kp) == 50.0 and float(controller.Kv) == 2.0
+        expected = [1.0] if source == "sample" else base.kb
+        np.testing.assert_array_equal(controller.params.kb, expected)
+
+
+def test_montecarlo_run_file_limits(tmp_path):
+    """Bins are whole numbers, saving every step and chunks of one sample are allowed (chunks
+    of none are not), a sinusoid needs its period and drives the last joint by default, the
+    controller's gains default to 100 and 1, a normal distribution needs its std."""
+    with pytest.raises(ConfigError, match=r"\[run\] n_bins must be a positive integer, got 2.5"):
+        write_and_load(tmp_path, replaced(MONTECARLO, ("run", "n_bins"), 2.5), mc_config.load)
+    every_step = write_and_load(tmp_path, replaced(MONTECARLO, ("run", "save_every"), 1), mc_config.load)
+    assert every_step[2]["save_every"] == 1
+    inputs = {k: v for k, v in MONTECARLO["inputs"].items() if k != "period"}
+    with pytest.raises(ConfigError, match=r"\[inputs\].* period"):
+        write_and_load(tmp_path, replaced(MONTECARLO, ("inputs",), inputs), mc_config.load)
+    one = replaced(replaced(MONTECARLO, ("run", "chunk_size"), 1), ("run", "batch_size"), 1)
+    assert write_and_load(tmp_path, one, mc_config.load)[2]["chunk_size"] == 1
+    with pytest.raises(ConfigError, match=r"\[run\] chunk_size must be a positive integer, got 0"):
+        write_and_load(tmp_path, replaced(MONTECARLO, ("run", "chunk_size"), 0), mc_config.load)
+    controller = {"kind": "computed_torque", "target": [0.3, 0.4]}
+    _, base, kwargs, _ = write_and_load(
+        tmp_path, replaced(MONTECARLO, ("inputs",), controller), mc_config.load
+    )
+    built = kwargs["inputs"].fn(None, base)
+    assert float(built.Kp) == 100.0 and float(built.Kv) == 1.0
+    no_joint = {k: v for k, v in MONTECARLO["inputs"].items() if k != "joint"}
+    kwargs = write_and_load(tmp_path, replaced(MONTECARLO, ("inputs",), no_joint), mc_config.load)[2]
+    np.testing.assert_allclose(kwargs["inputs"](0.005), [0.0, 0.01], atol=1e-12)  # the last joint
+    with pytest.raises(ConfigError, match=r"\[distributions\] damping.*std"):
+        write_and_load(
+            tmp_path, replaced(MONTECARLO, ("distributions", "damping"), {"dist": "normal"}), mc_config.load
+        )
