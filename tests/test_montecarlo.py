@@ -120,6 +120,19 @@ def test_statistics_match_numpy_over_stored_trajectories(reference):
     assert 0.1 < np.log(stored["param_kb"] / 0.05).std() < 0.3
 
 
+def test_final_histogram_edges_are_the_last_times_bins_with_open_ends(reference):
+    """At t1: the outer edges reach the extremes (an open bin each side), the inner ones are
+    the last time's `n_bins` equal bins over `[hist_lo, hist_hi]`."""
+    _, result = reference
+    edges, n_bins = result.final_edges, result.final_counts.shape[1] - 2
+    lo, hi = result.hist_lo[-1], result.hist_hi[-1]
+    inner = lo[:, None] + (hi - lo)[:, None] * np.arange(n_bins + 1) / n_bins
+    np.testing.assert_array_equal(edges[:, 1:-1], inner)
+    np.testing.assert_array_equal(edges[:, 0], np.fmin(result.min[-1], lo))
+    np.testing.assert_array_equal(edges[:, -1], np.fmax(result.max[-1], hi))
+    assert np.all(np.diff(edges, axis=1) >= 0)
+
+
 def test_first_failures_name_sample_cause_step_and_time(reference):
     out, result = reference
     stored = mc.load_trajectories(out)
