@@ -324,7 +324,7 @@ def test_segment_start_states_are_the_smoothed_joints_and_rates_at_each_start():
 def test_joint_log_forces_are_linear_in_the_gain_and_the_offset():
     """`tau + inputs @ gain` is the generalized force of the effective inputs (gain, offset
     and lag applied) at the frame times, on the inverted joints with occluded frames
-    bridged; the log keeps the frames' times, the meta and the source."""
+    left NaN; the log keeps the frames' times, the meta and the source."""
     from types import SimpleNamespace
 
     import jax
@@ -341,8 +341,8 @@ def test_joint_log_forces_are_linear_in_the_gain_and_the_offset():
     occluded = q.copy()
     occluded[5, 1] = np.nan
     channels = Channels(jnp.array([0.8, 1.3]), jnp.array([0.5, -0.2]), jnp.array([0.03, 0.01]))
-    joints, inputs = joint_log(log, SimpleNamespace(q=occluded), run, channels)
-    q[5, 1] = (q[4, 1] + q[6, 1]) / 2
+    joints, inputs = joint_log(log, SimpleNamespace(determined_q=lambda: occluded), run, channels)
+    q = occluded  # a frame the inversion does not determine stays NaN (the equation error skips it)
     np.testing.assert_allclose(joints.q, q, rtol=1e-12)
     np.testing.assert_array_equal(joints.t, run.t_obs)
     assert joints.meta is log.meta and joints.source == "arm.csv" and joints.qd is None
@@ -351,7 +351,7 @@ def test_joint_log_forces_are_linear_in_the_gain_and_the_offset():
     u_t = np.stack([np.interp(run.t_obs, np.arange(101) * run.dt_u, u[:, j]) for j in range(2)], axis=1)
     expected = jax.vmap(lambda a, b: generalized_force(2, a, b, actuators))(jnp.asarray(q), jnp.asarray(u_t))
     total = joints.tau + np.einsum("fjk,k->fj", inputs, channels.gain)
-    np.testing.assert_allclose(total, expected, rtol=1e-9, atol=1e-9 * float(np.abs(expected).max()))
+    np.testing.assert_allclose(total, expected, rtol=1e-9, atol=1e-9 * float(np.nanmax(np.abs(expected))))
 
 
 def test_start_params_take_the_sidecar_under_the_given_fields():

@@ -133,6 +133,18 @@ def test_final_histogram_edges_are_the_last_times_bins_with_open_ends(reference)
     assert np.all(np.diff(edges, axis=1) >= 0)
 
 
+def test_histogram_edges_come_from_the_first_samples_rollouts(reference):
+    """The pilot of the histogram edges is the first samples (here all 40: fewer than
+    `_PILOT_SAMPLES`), their successful rollouts only: the edges are those of the stored
+    trajectories, not of other draws."""
+    out, result = reference
+    stored = mc.load_trajectories(out)
+    x = np.concatenate([stored["q"], stored["tip"]], axis=-1)[stored["code"] == 0]
+    lo, hi = histogram_edges(x.astype(np.float64), result.final_counts.shape[1] - 2)
+    np.testing.assert_array_equal(result.hist_lo, lo)
+    np.testing.assert_array_equal(result.hist_hi, hi)
+
+
 def test_first_failures_name_sample_cause_step_and_time(reference):
     out, result = reference
     stored = mc.load_trajectories(out)

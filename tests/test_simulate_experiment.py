@@ -233,7 +233,7 @@ def test_inputs_from_a_csv_and_channels_in_the_sidecar(tmp_path):
         (("input_rate_hz = 250.0", "input_rate_hz = 300.0"), r"input_rate_hz = 300: the input step 0.00333333 s must"),
         (("input_rate_hz = 250.0", "input_rate_hz = 1000.0"), r"input_rate_hz = 1000: the input step 0.001 s must"),
         (("observation_rate_hz = 60.0", "observation_rate_hz = 2.0"), r"observation_rate_hz: a frame every 0.5 s gives fewer than 2"),
-        (('unit = "kPa"', 'unit = "psi"'), r"inputs #2 unit must be one of \['N', 'Pa', 'bar', 'kPa'\]"),
+        (('unit = "kPa"', 'unit = "psi"'), r"inputs #2 unit must be one of \['N', 'N m', 'Pa', 'bar', 'kPa'\]"),
         (('kind = "tendon"', 'kind = "cable"'), r"inputs #1 actuator.kind must be one of \['chamber', 'tendon'\]"),
         (("min = 0.0", "min = 0.0\nmax = -1.0"), r"inputs #1: min \(0.0\) above max \(-1.0\)"),
         (('unit = "kPa"', 'unit = "N"'), r"inputs #2 unit: a chamber takes a pressure, Pa, kPa or bar, got 'N'"),
