@@ -21,6 +21,12 @@ from jaxsoft.identify.problem import robust_cost, robust_weight, segment_residua
 FD_STEP = 1e-6  # forward differences: relative step (theta is log-space, so relative too)
 
 
+def check_jacobian(method):
+    """`ValueError` unless `method` is `"fd"` (forward differences) or `"jvp"` (forward mode)."""
+    if method not in ("fd", "jvp"):
+        raise ValueError(f"jacobian must be 'fd' or 'jvp', got {method!r}")
+
+
 def precision_warnings():
     """`[warning]` when JAX computes in float32 (`jax_enable_x64` off), else `[]`: the
     forward-difference Jacobians then carry about 1e-4 relative error, so a fit can stop
@@ -128,8 +134,7 @@ def evaluator(problem, spread, place, method):
     """`blocks(log_params, states) -> NormalEquations` (numpy in, device out) of `problem`,
     evaluated on `spread` (the problem with its segments padded and sharded over the
     devices, `segments.spread_over_devices`) with `problem.n_sub` sub-steps."""
-    if method not in ("fd", "jvp"):
-        raise ValueError(f"jacobian must be 'fd' or 'jvp', got {method!r}")
+    check_jacobian(method)
     n_sub = jnp.int32(problem.n_sub)
     on_devices = dataclasses.replace(spread, n_sub=1)  # the count is a runtime argument
 

@@ -34,7 +34,7 @@ from jaxsoft.actuation import Channels, effective_inputs
 from jaxsoft.experiment import actuators_from_meta, invert_experiment, load_experiment
 from jaxsoft.identify.compile_ahead import CompileAhead
 from jaxsoft.identify.equation_error import initialize as equation_error
-from jaxsoft.identify.gauss_newton import _value_and_jacobian, blocks_of, precision_warnings
+from jaxsoft.identify.gauss_newton import _value_and_jacobian, blocks_of, check_jacobian, precision_warnings
 from jaxsoft.identify.observation_error import ObservedRun, observed, observed_through
 from jaxsoft.identify.observation_segments import ObservedSegments, cut_segments, initial_states, joint_log
 from jaxsoft.identify.observation_unknowns import LINEAR_FIELDS, ObservationFree
@@ -355,8 +355,7 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     if "lag" in free:
         channels = dataclasses.replace(channels, lag=jnp.where(channels.lag > 0, channels.lag, LAG_START_S))
     calibration = Calibration.identity() if calibration is None else calibration
-    if jacobian not in ("fd", "jvp"):
-        raise ValueError(f"fit_experiment: jacobian must be 'fd' or 'jvp', got {jacobian!r}")
+    check_jacobian(jacobian)
     params = start_params(log, start)
     run = ObservedRun.of(log, actuators, noise_std)
     segments = cut_segments(run, segment_s, float(calibration.delay))
