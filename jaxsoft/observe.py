@@ -54,6 +54,13 @@ class Calibration:
         """The tracker frame is the arm's frame, no delay."""
         return cls(jnp.zeros(2, dtype), jnp.zeros((), dtype), jnp.zeros((), dtype))
 
+    @classmethod
+    def of(cls, values):
+        """From a dict `{base, angle, delay}` (m, rad, s; a missing field: the identity's)."""
+        identity = cls.identity()
+        return cls(*(jnp.asarray(values.get(f.name, getattr(identity, f.name)), float)
+                     for f in dataclasses.fields(cls)))  # fmt: skip
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)

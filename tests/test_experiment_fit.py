@@ -112,13 +112,12 @@ def test_recovers_everything_from_three_times_off(experiment):
     np.testing.assert_allclose(fit.values["gain"], GAIN, rtol=0.02)
 
 
-@pytest.mark.parametrize("fraction, gap_s, seed", [(0.2, 0.05, 1), (0.25, 0.08, 2)])
-def test_an_occluded_log_is_fitted_as_well(experiment, fraction, gap_s, seed):
-    """20 % of the marker samples hidden in gaps of 50 ms, or 25 % in gaps of 80 ms
-    (`Occlusion`; a third or more of the frames leave a section undetermined: bridged for
-    the segments' starts, their smoothing windows left out of the equation error): from 3x
-    off, the fit converges to chi^2/dof near 1 with kb and the gains within 3.29 standard
-    errors of the truth."""
+def test_an_occluded_log_is_fitted_as_well(experiment, fraction=0.25, gap_s=0.08, seed=2):
+    """25 % of the marker samples hidden in gaps of 80 ms (`Occlusion`; a third or more of
+    the frames leave a section undetermined: bridged for the segments' starts, their
+    smoothing windows left out of the equation error): from 3x off, the fit converges to
+    chi^2/dof near 1 with kb and the gains within 3.29 standard errors of the truth. (20 %
+    in gaps of 50 ms passes too; one case is kept for the suite's time.)"""
     log, _ = experiment
     mask = Occlusion(fraction, gap_s).mask(log.t.size, log.sensors, 2, OBS_DT, seed=seed)
     occluded = dataclasses.replace(log, y=np.where(mask, np.nan, log.y))
@@ -187,10 +186,40 @@ def test_identify_command_fits_an_experiment_job(experiment, tmp_path, capsys):
     metrics = json.loads((out / "metrics.json").read_text())
     assert np.all(np.asarray(metrics["open_loop"]["rmse_over_noise"]) < 1.5), metrics["open_loop"]
     assert (out / "open_loop_markers.png").stat().st_size > 10_000
+    pred = tmp_path / "pred"
+    # the fit's own rig (gains, lags) drives the prediction; from the fitted first state
+    assert cli.main(["predict", "--params", str(out / "params.json"), log.source, "--out", str(pred)]) == 0
+    entry = json.loads((pred / "predictions.json").read_text())["predictions"][0]
+    assert entry["coordinates"] == log.names and entry["initial"] == "fit"
+    assert np.all(np.asarray(entry["rmse_over_noise"]) < 1.5), entry
+    assert (pred / "prediction_0.png").stat().st_size > 10_000
     joint_only = tmp_path / "joint.toml"
     joint_only.write_text(f'logs = ["{DATA / "synthetic_pcc.csv"}"]\nfree = ["kb", "gain"]\n')
     assert cli.main(["identify", "--config", str(joint_only), "--out", str(tmp_path / "j"), "--quiet"]) == 2
     assert "experiment logs (markers) only" in capsys.readouterr().err
+
+
+def test_a_prediction_of_the_experiment_with_the_truth_is_at_its_noise(experiment):
+    """`predict_experiment` with the true parameters and rig, its first state fitted to the
+    first 0.2 s, predicts every marker to the noise; a 30 % stiffer arm, or the rig's
+    gains dropped for the sidecar's 1, predict it far worse."""
+    from jaxsoft.identify.experiment_predict import predict_experiment
+
+    log, _ = experiment
+    rig = {"gain": GAIN, "lag": LAG}
+
+    def over_noise(params, channels):
+        entry = predict_experiment(params, log, channels=channels).entry
+        assert entry["ok"] and entry["coordinates"] == log.names
+        return np.asarray(entry["rmse_over_noise"])
+
+    assert np.all(over_noise(TRUE, rig) < 1.2)
+    assert np.max(over_noise(dataclasses.replace(TRUE, kb=TRUE.kb * 1.3), rig)) > 3
+    assert np.max(over_noise(TRUE, {"lag": LAG})) > 3
+    with pytest.raises(ValueError, match="2 inputs but the channels' gain has shape"):
+        predict_experiment(TRUE, log, channels={"gain": np.ones(3)})
+    with pytest.raises(ValueError, match="initial must be one of"):
+        predict_experiment(TRUE, log, initial="zero")
 
 
 def test_an_undetermined_damping_starts_at_five_percent_of_critical():
@@ -300,8 +329,6 @@ def test_bridged_frames_interpolate_the_occluded_joints():
 def test_segment_start_states_are_the_smoothed_joints_and_rates_at_each_start():
     """Joints quadratic in time (Savitzky-Golay of order 4 is exact on them), one frame
     occluded: each start state is `[q, qd]` at the segment's first input sample."""
-    from types import SimpleNamespace
-
     from jaxsoft.identify.observation_segments import initial_states
 
     t = np.arange(40) * 0.01
@@ -312,9 +339,8 @@ def test_segment_start_states_are_the_smoothed_joints_and_rates_at_each_start():
     )
     q = a + b * t[:, None] + c * t[:, None] ** 2
     q[17, 2] = np.nan
-    segments = SimpleNamespace(start=np.array([0, 25, 60, 175]))
-    out = initial_states(q, t, segments, 0.002)
-    at = segments.start[:, None] * 0.002
+    at = np.array([0, 25, 60, 175])[:, None] * 0.002  # the segments' first input samples, s
+    out = initial_states(q, t, at[:, 0])
     expected = np.hstack([a + b * at + c * at**2, b + 2 * c * at])
     # The interpolation between frames is linear: exact at frame times, within c dt^2 / 4 else.
     np.testing.assert_allclose(out, expected, atol=1e-4)

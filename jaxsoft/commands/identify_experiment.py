@@ -10,7 +10,6 @@ RMSE per coordinate in m and noise stds, NRMSE) and `open_loop_markers.png`.
 from __future__ import annotations
 
 import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -89,11 +88,7 @@ def run_experiment(args, job, paths, sidecars, shaped):
 def _calibration(values):
     from jaxsoft.observe import Calibration
 
-    if not values:
-        return None
-    identity = Calibration.identity()
-    return Calibration(*(np.asarray(values.get(name, getattr(identity, name)), float)
-                         for name in ("base", "angle", "delay")))  # fmt: skip
+    return Calibration.of(values) if values else None
 
 
 def params_dict(fit):
@@ -126,13 +121,11 @@ def metrics_of(fit, log):
     """`(metrics, predicted (F, K))`: the fit's statistics and the open-loop prediction of
     the whole log from the first segment's fitted state (`metrics.prediction_entry` per
     coordinate; NaN samples left out)."""
-    from jaxsoft.identify.metrics import prediction_entry
+    from jaxsoft.identify.experiment_predict import observation_entry
     from jaxsoft.identify.observation_fit import open_loop_observations
 
     predicted, status, noise = open_loop_observations(fit, log)
-    seen = np.all(np.isfinite(log.y), axis=1)
-    coordinates = types.SimpleNamespace(q=log.y[seen], t=log.t[seen], source=log.source)
-    entry = prediction_entry("open_loop", coordinates, np.asarray(predicted)[seen], noise, status)
+    entry = observation_entry("open_loop", log, np.asarray(predicted), noise, status)
     metrics = {
         "coordinates": log.names, "chi2_per_dof": fit.chi2_dof, "cost": fit.cost,
         "iterations": fit.iterations,
@@ -143,21 +136,10 @@ def metrics_of(fit, log):
 
 
 def _plot(log, predicted, out, force):
-    from jaxsoft.plot import save_figure, subplots
+    from jaxsoft.identify.plots import observations_png
+    from jaxsoft.io import write_atomic
 
-    fig, axes = subplots(2, 1, figsize=(9, 6), sharex=True, layout="constrained")
-    for ax, axis in zip(axes, ("x", "z")):
-        for j, name in enumerate(log.names):
-            if name.endswith(f"_{axis}"):
-                line = ax.plot(log.t, 1e3 * log.y[:, j], ".", ms=2, alpha=0.5)[0]
-                ax.plot(
-                    log.t, 1e3 * np.asarray(predicted)[:, j], "-", lw=1.2, color=line.get_color(), label=name
-                )
-        ax.set(ylabel=f"{axis} [mm]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, loc="best", ncol=4)
-    axes[0].set(title="markers: measured (dots) and open-loop prediction of the fitted model (lines)")
-    axes[-1].set(xlabel="t [s]")
+    title = "markers: measured (dots) and open-loop prediction of the fitted model (lines)"
     path = out / PLOTS[0]
-    save_figure(fig, path, force=force)
+    write_atomic(path, observations_png(log.t, log.names, log.y, np.asarray(predicted), title), force=force)
     return path

@@ -6,6 +6,7 @@ grad-compatible in `Variables`), and the solvers (`levenberg_marquardt`,
 `minimize_optax`); `select_damping` compares dissipation models.
 """
 
+from jaxsoft.identify.experiment_predict import predict_experiment as predict_experiment
 from jaxsoft.identify.fit import FitResult as FitResult
 from jaxsoft.identify.fit import fit as fit
 from jaxsoft.identify.metrics import Trace as Trace

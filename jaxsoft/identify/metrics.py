@@ -13,7 +13,8 @@ from jaxsoft.integrate import status_message
 class Trace:
     """One log's measured and simulated joints for plots: `kind` (`fit`, `open_loop`,
     `holdout`, `validation`), `log` (its source), `t` `(T,)` s, `measured`, `simulated`
-    `(T, 2N)` (NaN where a fit segment does not reach), `noise_std` `(2N,)`."""
+    `(T, 2N)` (NaN where a fit segment does not reach), `noise_std` `(2N,)`; for an
+    experiment log, observations `(T, K)` and their coordinate `names` (`(K,)`, else None)."""
 
     kind: str
     log: str
@@ -21,6 +22,7 @@ class Trace:
     measured: np.ndarray
     simulated: np.ndarray
     noise_std: np.ndarray
+    names: tuple | None = None
 
 
 def rms(error):

@@ -55,12 +55,21 @@ class ObservedRun:
             tuple(log.sensors), tuple(actuators),
         )  # fmt: skip
 
+    def noise_std(self):
+        """`(K,)` the noise std per coordinate behind `weight` (1 for a coordinate never seen)."""
+        largest = np.asarray(self.weight).max(axis=0)
+        return 1.0 / np.where(largest > 0, largest, 1.0)
+
 
 def observed(model, params, channels, calibration, y0, run, n_sub):
     """Observations `(F, K)` of the rollout from `y0` `(4N,)` through `run`'s inputs (no
     noise), with `n_sub` RK4 sub-steps per input sample; and the rollout's `Status`."""
     u = effective_inputs(run.u, run.dt_u, channels)
     return observed_through(model, params, calibration, y0, u, run.dt_u, run.t_obs, run, n_sub)
+
+
+# `observed` as one compiled program (one per model): op by op, a long rollout is slow.
+observed_program = jax.jit(observed, static_argnums=0)
 
 
 def observed_through(model, params, calibration, y0, u, dt_u, t_obs, run, n_sub, batched=False):

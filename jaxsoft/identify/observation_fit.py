@@ -35,7 +35,7 @@ from jaxsoft.experiment import actuators_from_meta, invert_experiment, load_expe
 from jaxsoft.identify.compile_ahead import CompileAhead
 from jaxsoft.identify.equation_error import initialize as equation_error
 from jaxsoft.identify.gauss_newton import _value_and_jacobian, blocks_of, check_jacobian, precision_warnings
-from jaxsoft.identify.observation_error import ObservedRun, observed, observed_through
+from jaxsoft.identify.observation_error import ObservedRun, observed_program, observed_through
 from jaxsoft.identify.observation_segments import ObservedSegments, cut_segments, initial_states, joint_log
 from jaxsoft.identify.observation_unknowns import LINEAR_FIELDS, ObservationFree
 from jaxsoft.identify.output_error import _probe, substeps_at
@@ -433,7 +433,8 @@ def _start(log, model, run, segments, params, channels, free, initialize, window
             warnings = [w for w in warnings if not w.startswith("equation error: damping")] + [note]
         if with_gains:
             channels = dataclasses.replace(channels, gain=jnp.asarray(estimate.gains))
-    states = initial_states(inversion.determined_q(), run.t_obs, segments, float(run.dt_u), window_s)
+    at = np.asarray(segments.start) * float(run.dt_u)
+    states = initial_states(inversion.determined_q(), run.t_obs, at, window_s)
     return params, channels, warnings, states
 
 
@@ -445,8 +446,7 @@ def open_loop_observations(fit, log, model=None, noise_std=None):
     model = PCC(log.n_sections) if model is None else model
     actuators, _ = actuators_from_meta(log.meta, log.n_sections, log.source)
     run = ObservedRun.of(log, actuators, noise_std)
-    y, status = observed(
-        model, fit.params, fit.channels, fit.calibration, jnp.asarray(fit.states[0]), run, fit.n_sub
+    y, status = observed_program(
+        model, fit.params, fit.channels, fit.calibration, jnp.asarray(fit.states[0]), run, np.int32(fit.n_sub)
     )
-    noise = np.where(np.asarray(run.weight).max(axis=0) > 0, 1.0 / np.asarray(run.weight).max(axis=0), 1.0)
-    return np.asarray(y), status, noise
+    return np.asarray(y), status, run.noise_std()

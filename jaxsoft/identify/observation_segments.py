@@ -68,15 +68,15 @@ def cut_segments(run, segment_s, delay=0.0):
     )
 
 
-def initial_states(q_frames, t_frames, segments, dt_u, window_s=0.05):
-    """Segment start states `(S, 4N)`: the per-frame joints `q_frames` `(F, 2N)` at times
-    `t_frames` `(F,)` s (NaN frames bridged), Savitzky-Golay smoothed and differentiated at
-    their mean frame step, interpolated to each segment's first input sample."""
+def initial_states(q_frames, t_frames, at_s, window_s=0.05):
+    """States `(S, 4N)` at times `at_s` `(S,)` s (each segment's first input sample): the
+    per-frame joints `q_frames` `(F, 2N)` at times `t_frames` `(F,)` s (NaN frames bridged),
+    Savitzky-Golay smoothed and differentiated at their mean frame step, interpolated."""
     t = np.asarray(t_frames, float)
     q = bridged(q_frames, t)
     q_s, qd_s, _ = smoothed_states(q, float(np.mean(np.diff(t))), window_s)
-    at = np.asarray(segments.start) * dt_u
     columns = np.concatenate([q_s, qd_s], axis=1)
+    at = np.asarray(at_s, float)
     return np.stack([np.interp(at, t, columns[:, j]) for j in range(columns.shape[1])], axis=1)
 
 

@@ -37,6 +37,27 @@ def trajectories_png(t, measured, simulated, title):
     return png_bytes(fig, DPI)
 
 
+def observations_png(t, names, measured, simulated, title):
+    """Observed coordinates `names` `(K,)` (`m1_x`, ..., `tip_theta`): measured `(T, K)`
+    (dots) and simulated (lines) against `t` `(T,)`, one panel per axis (x and z in mm,
+    angles in rad): PNG bytes."""
+    axes_of = [(axis, unit, scale) for axis, unit, scale in (("x", "mm", 1e3), ("z", "mm", 1e3),
+               ("theta", "rad", 1.0)) if any(name.endswith(f"_{axis}") for name in names)]  # fmt: skip
+    fig, axes = subplots(len(axes_of), 1, figsize=(9, 3 * len(axes_of)), sharex=True, squeeze=False,
+                         layout="constrained")  # fmt: skip
+    for ax, (axis, unit, scale) in zip(axes[:, 0], axes_of):
+        for j, name in enumerate(names):
+            if name.endswith(f"_{axis}"):
+                line = ax.plot(t, scale * measured[:, j], ".", ms=2, alpha=0.5)[0]
+                ax.plot(t, scale * simulated[:, j], "-", lw=1.2, color=line.get_color(), label=name)
+        ax.set(ylabel=f"{axis} [{unit}]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="best", ncol=4)
+    axes[0, 0].set(title=title)
+    axes[-1, 0].set(xlabel="t [s]")
+    return png_bytes(fig, DPI)
+
+
 def residuals_png(t, residual, noise_std, title):
     """Residuals `(T, 2N)` with the +-2 sigma noise band: PNG bytes."""
     fig, axes = _figure(residual.shape[1])

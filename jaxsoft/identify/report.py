@@ -129,8 +129,10 @@ def write_predictions(predictions, out, force=False, plot=True):
         trace = prediction.trace
         title = f"open-loop prediction: {Path(trace.log).name}"
         path = out / f"prediction_{i}.png"
-        write_atomic(
-            path, plots.trajectories_png(trace.t, trace.measured, trace.simulated, title), force=force
-        )
+        if trace.names is None:
+            png = plots.trajectories_png(trace.t, trace.measured, trace.simulated, title)
+        else:
+            png = plots.observations_png(trace.t, trace.names, trace.measured, trace.simulated, title)
+        write_atomic(path, png, force=force)
         written.append(path)
     return written
