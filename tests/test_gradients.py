@@ -64,13 +64,15 @@ def layouts(model):
     }
 
 
-@pytest.mark.parametrize("layout", ["array", "scalar program"])
-def test_acceleration_gradient_matches_finite_differences(layout):
+# The scalar program's reverse mode compiles for 13 s at N = 2 and 107 s at N = 3 (this
+# 2-core CPU, 2026-12-20): N = 2 has every cross-section term of its code.
+@pytest.mark.parametrize("layout, n", [("array", 3), ("scalar program", 2)])
+def test_acceleration_gradient_matches_finite_differences(layout, n):
     """`jax.grad` of `w . qdd` w.r.t. q, qd, tau and every Params field, against FD."""
-    model = jaxsoft.PCC(3)
-    params, q, qd, tau = random_state(1)
+    model = jaxsoft.PCC(n)
+    params, q, qd, tau = random_state(1, n)
     accel = layouts(model)[layout]
-    weights = jnp.asarray(np.random.default_rng(2).normal(size=6))
+    weights = jnp.asarray(np.random.default_rng(2).normal(size=2 * n))
 
     def loss(p, q_, qd_, tau_):
         return jnp.dot(weights, accel(p, q_, qd_, tau_))

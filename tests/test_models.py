@@ -2,8 +2,8 @@
 against finite differences, JAX transformations, float32, and the power balance.
 
 Protects: `acceleration` (vs `dynamics.acceleration_autodiff`, N = 1, 2, 3, 5),
-`potential_forces` and `jax.jacfwd(acceleration)` (vs finite differences), jit / vmap /
-grad compatibility (vmap over states and over `Params`), float32 accuracy, and the
+`potential_forces` and `jax.jacfwd(acceleration)` (vs finite differences), jit / vmap
+compatibility (vmap over states and over `Params`; grad: `test_gradients.py`), float32, and the
 Coriolis term through `d/dt (K + P) = qd^T (tau - D qd)`.
 """
 
@@ -134,27 +134,6 @@ def test_jit_vmap(kind):
     for i, p in enumerate(plist):
         one = single(p, q[0], qd[0], tau[0])
         np.testing.assert_allclose(over_params[i], one, rtol=1e-12, atol=1e-12 * np.max(np.abs(one)))
-
-
-def test_grad_through_acceleration():
-    """Reverse mode w.r.t. Params and q, against FD (PCC, the model used for fitting;
-    reverse mode through the node Jacobians is slow to compile)."""
-    model = jaxsoft.PCC(n_sections=3)
-    params, q, qd, tau = random_batch("pcc", 3, count=1, seed=9)
-
-    @jax.jit
-    def loss(p, q_):
-        return jnp.sum(model.acceleration(p, q_, qd[0], tau[0]) ** 2)
-
-    g_params, g_q = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, q[0])
-    for leaf in jax.tree_util.tree_leaves(g_params):
-        assert np.all(np.isfinite(leaf))
-    kb_fd = central_difference(lambda kb: loss(params.replace(kb=kb), q[0])[None], params.kb, 1e-6)[0]
-    assert rel(g_params.kb, kb_fd) <= 1e-6
-    mass_fd = central_difference(lambda m: loss(params.replace(mass=m), q[0])[None], params.mass, 1e-6)[0]
-    assert rel(g_params.mass, mass_fd) <= 1e-6
-    q_fd = central_difference(lambda q_: loss(params, q_)[None], q[0], 1e-5)[0]
-    assert rel(g_q, q_fd) <= 1e-6
 
 
 @pytest.mark.parametrize("kind", list(MODELS))
