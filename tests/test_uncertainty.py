@@ -147,10 +147,35 @@ def test_well_determined_parameters_raise_no_warning_at_the_threshold():
     over = uncertainty.summarize(np.zeros(3), np.diag([1.0 / 1.01**2, 4.0, 9.0]), 10.0, 13, LABELS)
     assert [w.split(":")[0] for w in over.warnings] == ["kb[1] is poorly determined"]
     huge = uncertainty.summarize(np.zeros(3), np.diag([1e-6, 4.0, 9.0]), 10.0, 13, LABELS)
-    assert huge.warnings == [
-        f"kb[1] is poorly determined: its 95 % interval spans a factor {np.exp(700.0):.3g}"
-    ]
+    assert huge.warnings == ["kb[1] is poorly determined: its 95 % interval is 0 to inf (log std 1e+03)"]
     assert huge.ci95_high[0] == np.inf and huge.ci95_low[0] == 0.0
+
+
+def test_an_entry_next_to_its_bound_that_the_data_do_not_hold_off_is_at_the_bound():
+    """1 % above its lower bound with a log std of 10 (interval 0 to inf): held at the bound
+    with a note, the others' intervals kept; the same entry well determined (log std 0.001),
+    or as wide but far from its bounds, keeps its interval; on an upper bound likewise."""
+    lower, upper = np.log([1e-6, 1e-3, 1e-3]), np.log([1e4, 1e3, 1e3])
+    theta = np.array([np.log(1.01e-6), 0.0, 0.0])
+    wide = np.diag([1e-2, 4.0, 9.0])  # residual variance 1 below: log std 10, 0.5, 1/3
+    held = uncertainty.summarize_within_bounds(theta, wide, 10.0, 13, LABELS, lower, upper)
+    assert held.at_bound.tolist() == [True, False, False]
+    assert held.warnings[0] == "kb[1] is at a bound (1.01e-06): held there, no interval"
+    assert np.isnan(held.ci95_low[0]) and np.all(np.isfinite(held.ci95_high[1:]))
+    tight = uncertainty.summarize_within_bounds(
+        theta, np.diag([1e6, 4.0, 9.0]), 10.0, 13, LABELS, lower, upper
+    )
+    assert not tight.at_bound.any() and tight.ci95_low[0] > 1e-6
+    far = uncertainty.summarize_within_bounds(np.zeros(3), wide, 10.0, 13, LABELS, lower, upper)
+    assert not far.at_bound.any() and far.ci95_high[0] > 1e4
+    top = uncertainty.summarize_within_bounds(
+        np.log([0.99e4, 1.0, 1.0]), wide, 10.0, 13, LABELS, lower, upper
+    )
+    assert top.at_bound.tolist() == [True, False, False]
+    linear = uncertainty.summarize_within_bounds(
+        theta, wide, 10.0, 13, LABELS, lower, upper, [True, False, False]
+    )
+    assert not linear.at_bound.any()
 
 
 def test_degrees_of_freedom_are_at_least_one():

@@ -377,13 +377,14 @@ def refine(problem, theta, logs, solve, omega_dt, say=lambda message: None):
 
 def estimate_uncertainty(refined):
     """`(Uncertainty, n_residuals)` at the solution, from its Gauss-Newton matrix; entries
-    the solver left on a bound are held there."""
+    the solver left at a bound are held there (`uncertainty.summarize_within_bounds`)."""
     problem = refined.problem
     theta = np.asarray(refined.solution.variables.log_params)
     H, _, cost = solvers.assemble(problem, refined.normal, theta)
     n_residuals = int(np.asarray(refined.normal.r).size)
-    at_bound = (theta <= np.asarray(problem.lower) + 1e-9) | (theta >= np.asarray(problem.upper) - 1e-9)
-    stats = uncertainty.summarize(theta, H, cost, n_residuals, problem.free.labels(), at_bound)
+    stats = uncertainty.summarize_within_bounds(
+        theta, H, cost, n_residuals, problem.free.labels(), problem.lower, problem.upper
+    )
     return stats, n_residuals
 
 

@@ -43,7 +43,7 @@ from jaxsoft.identify.parameterization import FITTABLE, FreeSet
 from jaxsoft.identify.problem import Variables
 from jaxsoft.identify.segments import segment_placer
 from jaxsoft.identify.solvers import MAX_LOG_STEP, assemble, levenberg_marquardt
-from jaxsoft.identify.uncertainty import Z95, summarize
+from jaxsoft.identify.uncertainty import Z95, summarize_within_bounds
 from jaxsoft.integrate import OK
 from jaxsoft.models.pcc import PCC
 from jaxsoft.observe import Calibration
@@ -202,9 +202,9 @@ def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd
     H, _, cost = assemble(problem, at, theta)
     free = problem.free
     seen = int(np.count_nonzero(np.asarray(problem.segments.weight)))
-    at_bound = (theta <= np.asarray(problem.lower) + 1e-9) | (theta >= np.asarray(problem.upper) - 1e-9)
-    stats = summarize(theta, H, cost, seen, free.labels(), at_bound)
     linear = free.linear()
+    stats = summarize_within_bounds(theta, H, cost, seen, free.labels(), problem.lower, problem.upper, linear)
+    at_bound = stats.at_bound
     # `summarize` reads theta as logarithms; the linear entries are their values.
     sd_theta = np.sqrt(np.maximum(np.diag(stats.covariance_log), 0.0))
     sd_theta = np.where(

@@ -9,6 +9,7 @@ import numpy as np
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
 IDENTIFIABILITY_RATIO = 1e-8  # eigenvalue ratio of the scaled information matrix
 CORRELATION_WARNING = 0.99
+NEAR_BOUND = 0.05  # log distance (5 %) within which an entry whose interval crosses a bound is at it
 
 
 def reduced_information(H, n_theta):
@@ -37,6 +38,22 @@ class Uncertainty:
     correlation: np.ndarray
     warnings: list
     at_bound: np.ndarray | None = None
+
+
+def summarize_within_bounds(theta, H, cost, n_residuals, labels, lower, upper, linear=None):
+    """`summarize` with the entries at a bound held there: those on it (within 1e-9), and
+    those within `NEAR_BOUND` of it (in log, `linear` `(P,)` entries excepted) whose 95 %
+    interval reaches past it, which the data do not hold off it."""
+    theta, lower, upper = (np.asarray(x, float) for x in (theta, lower, upper))
+    at_bound = (theta <= lower + 1e-9) | (theta >= upper - 1e-9)
+    stats = summarize(theta, H, cost, n_residuals, labels, at_bound)
+    reach = Z95 * np.sqrt(np.maximum(np.diag(stats.covariance_log), 0.0))
+    reach = np.where(np.isinf(stats.std_error), np.inf, reach)
+    near = ((theta - lower < NEAR_BOUND) & (theta - reach < lower)) | (
+        (upper - theta < NEAR_BOUND) & (theta + reach > upper)
+    )
+    near &= ~at_bound & ~(np.zeros(theta.size, bool) if linear is None else np.asarray(linear, bool))
+    return summarize(theta, H, cost, n_residuals, labels, at_bound | near) if near.any() else stats
 
 
 def summarize(theta, H, cost, n_residuals, labels, at_bound=None):
@@ -110,9 +127,13 @@ def _summarize(theta, H, cost, n_residuals, labels):
                     f"{labels[i]} and {labels[j]} are nearly confounded (correlation {correlation[i, j]:+.3f})"
                 )
     for i in np.flatnonzero((std_log > 1.0) & ~undetermined):  # undetermined ones are warned above
-        warnings.append(
-            f"{labels[i]} is poorly determined: its 95 % interval spans a factor {np.exp(min(2 * Z95 * std_log[i], 700.0)):.3g}"
+        width = 2 * Z95 * std_log[i]
+        span = (
+            f"spans a factor {np.exp(width):.3g}"
+            if width < 700
+            else f"is 0 to inf (log std {std_log[i]:.3g})"
         )
+        warnings.append(f"{labels[i]} is poorly determined: its 95 % interval {span}")
     value = np.exp(theta)
     with np.errstate(over="ignore", invalid="ignore"):  # an undetermined entry: inf (0 * inf at 0)
         high = np.exp(theta + Z95 * std_log)
