@@ -9,7 +9,8 @@ of the work tree is mutated one change at a time and the module's tests run on e
 (both drawn with `--seed`, default 0), for an estimate with its 95 % (Wilson) interval.
 An interrupted run resumes from the session in `--work`; `--rerun-survivors` runs that
 session's survivors again (after new tests), `--rerun-timeouts` its timed-out mutants (after
-raising the timeout: on a loaded machine a correct run can pass it), keeping the other results.
+raising the timeout: on a loaded machine a correct run can pass it), keeping the other results;
+`--more N` adds N random ones of its sampled-out mutants (drawn with `--seed`) to a session.
 
 Writes `benchmarks/results/mutation.json`: per module the counts (killed, survived, timed
 out, incompetent, judged equivalent), the kill rate `killed / (run - incompetent -
@@ -88,6 +89,17 @@ def sample_out(session, fraction=1.0, seed=0, size=None):
             out = [item for item in pending if item.job_id not in kept]
         for item in out:
             db.set_result(item.job_id, WorkResult(output="sampled out", worker_outcome=WorkerOutcome.SKIPPED))
+
+
+def sample_more(session, size, seed):
+    """Return `size` random ones (drawn with `seed`) of a session's sampled-out mutants to pending."""
+    rng = random.Random(seed)
+    with sqlite3.connect(session) as db:
+        out = sorted(
+            job for (job,) in db.execute("SELECT job_id FROM work_results WHERE output = 'sampled out'")
+        )
+        chosen = rng.sample(out, min(size, len(out)))
+        db.executemany("DELETE FROM work_results WHERE job_id = ?", [(job,) for job in chosen])
 
 
 def wilson_interval(killed, scored, z=1.96):
@@ -175,6 +187,8 @@ def run_module(module, tests, config, args, env):
                 db.execute("DELETE FROM work_results WHERE test_outcome = 'SURVIVED'")
             if args.rerun_timeouts:
                 db.execute("DELETE FROM work_results WHERE test_outcome = 'KILLED' AND output = 'timeout'")
+        if args.more:
+            sample_more(session, args.more, args.seed)
     print(f"{module}: running mutants ({tests})", flush=True)
     run(["cosmic-ray", "exec", str(cfg), str(session)], tree, env)
     return session
@@ -190,6 +204,7 @@ def main():
     parser.add_argument("--fresh", action="store_true", help="start over instead of resuming")
     parser.add_argument("--rerun-survivors", action="store_true", help="run the session's survivors again")
     parser.add_argument("--rerun-timeouts", action="store_true", help="run the timed-out mutants again")
+    parser.add_argument("--more", type=int, help="add this many sampled-out mutants to the session")
     parser.add_argument("--report", action="store_true", help="only summarize the sessions in --work")
     args = parser.parse_args()
     config = tomllib.loads(CONFIG.read_text())
@@ -221,6 +236,7 @@ def main():
                 "sample": args.sample,
                 "sample_size": args.sample_size,
                 "seed": args.seed,
+                "more": args.more,
                 "command": "nice -n 19 python benchmarks/mutation.py " + " ".join(sys.argv[1:]),
                 "wall_s": round(time.perf_counter() - start, 1),
                 "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),

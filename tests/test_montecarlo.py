@@ -330,6 +330,32 @@ def test_run_plan_cuts_samples_into_units_calls_and_chunks():
     assert one.n_chunks == 2 and list(one.calls(1)) == [4, 5, 6]
 
 
+def test_pilot_fetches_the_calls_of_the_first_256_samples_and_keeps_them_for_the_chunks():
+    """300 samples, batches of 8 on 2 devices: the pilot runs the calls at units 0, 2, ..., 30
+    (samples 0-255, `_PILOT_SAMPLES`) and no other, takes the edges from their successful
+    rollouts only, and keeps each call for its chunk, counted as done. A stand-in `start`
+    gives sample i the value i + t in every channel, and fails every fifth sample with 1e6."""
+    plan = mc.run.RunPlan(300, 8, 16, ("cpu0", "cpu1"), 0, 1)
+    fetched = []
+
+    def start(first_unit, advance):
+        fetched.append(first_unit)
+        index = first_unit * 8 + np.arange(16)
+        code = np.where(index % 5 == 0, 1, 0).astype(np.int32)
+        value = np.where(code[:, None] == 0, index[:, None] + np.arange(3.0), 1e6)  # (16, T = 3)
+        channels = np.repeat(value[:, :, None], 4, axis=2)
+        return mc.run.Rollouts(channels[..., :2], channels[..., 2:], code, code, 0.0 * index, None)
+
+    meter = mc.progress.Meter(None, plan.n_chunks, 300)
+    acc, cached = mc.run._pilot(start, plan, 10, meter)
+    assert fetched == sorted(cached) == list(range(0, 32, 2)) and meter.samples_done == 256
+    ok = np.array([i for i in range(256) if i % 5])
+    lo, hi = histogram_edges(np.repeat((ok[:, None] + np.arange(3.0))[:, :, None], 4, axis=2), 10)
+    np.testing.assert_array_equal(acc.lo, lo)
+    np.testing.assert_array_equal(acc.hi, hi)
+    assert acc.lo[0, 0] == 1 - 0.25 * 253
+
+
 def test_automatic_batch_fits_the_memory_cap_and_the_run():
     """The batch is capped by the host memory per unit, by 2048 on CPU (8192 on an
     accelerator) and by the samples per device, and is at least 1."""
