@@ -2,11 +2,14 @@
 any sub-step count, background compiles that later calls reuse, and segments spread over
 several devices giving the blocks of one device."""
 
+import dataclasses
 import json
 import math
 import os
 import subprocess
 import sys
+import threading
+import time
 
 import jax
 import jax.monitoring
@@ -15,11 +18,12 @@ import numpy as np
 import pytest
 
 from jaxsoft import PCC, InputTable, Params, simulate
-from jaxsoft.identify import gauss_newton, output_error
+from jaxsoft.identify import gauss_newton, output_error, predict
 from jaxsoft.identify.compile_ahead import CompileAhead, submit_fit_programs
 from jaxsoft.identify.parameterization import FreeSet
 from jaxsoft.identify.problem import Problem
 from jaxsoft.identify.segments import make_segments
+from jaxsoft.io import Log
 from jaxsoft.models.analysis import fastest_mode_and_rate
 
 MODEL = PCC(2)
@@ -27,10 +31,9 @@ PARAMS = Params(mass=[0.3, 0.2], kb=[0.5, 0.3], ke=[400.0, 300.0], rest_length=[
 DT = 0.01
 
 
-def segments(n_segments=3, length=6, seed=0):
-    """Segments of a simulated log (inputs sampled at the log's rate, 1 % noise on q)."""
+def simulated_log(T, seed=0):
+    """A simulated log of `T` samples (inputs sampled at the log's rate, 1 % noise on q)."""
     rng = np.random.default_rng(seed)
-    T = n_segments * length
     t = np.arange(T) * DT
     tau = np.stack([5.0 + np.sin(7 * t + rng.uniform(0, 6)), 3.0 + np.sin(5 * t),
                     0.2 * np.sin(9 * t), 0.1 * np.cos(4 * t)], 1)  # fmt: skip
@@ -39,8 +42,14 @@ def segments(n_segments=3, length=6, seed=0):
     traj = simulate(MODEL, PARAMS, q0, jnp.zeros(4), table, dt=DT / 10, t1=t[-1], save_every=10)
     assert bool(traj.ok), traj.message()
     q = np.asarray(traj.q) * (1.0 + 0.01 * rng.normal(size=(T, 4)))
-    log = type("Log", (), {"t": t, "q": q, "tau": tau, "dt": DT})()
-    return make_segments([log], length, [np.full(4, 0.01)], window_s=0.07)
+    return Log(t, q, tau, None, {}, "simulated")
+
+
+def segments(n_segments=3, length=6, seed=0):
+    """Segments of a simulated log."""
+    return make_segments(
+        [simulated_log(n_segments * length, seed)], length, [np.full(4, 0.01)], window_s=0.07
+    )
 
 
 def problem_of(seg, free):
@@ -68,9 +77,11 @@ def backend_compiles(name):
     """A list that grows by one entry per XLA compile of a function called `name`."""
     seen = []
     jax.monitoring.register_event_duration_secs_listener(
-        lambda event, _secs, fun_name="", **_: seen.append(fun_name)
-        if event == "/jax/core/compile/backend_compile_duration" and name in fun_name
-        else None
+        lambda event, _secs, fun_name="", **_: (
+            seen.append(fun_name)
+            if event == "/jax/core/compile/backend_compile_duration" and name in fun_name
+            else None
+        )
     )
     return seen
 
@@ -93,6 +104,93 @@ def test_background_compile_serves_every_substep_count():
     # More sub-steps converge: the rollouts differ, but less and less.
     r1, r2, r4 = (np.asarray(r.r) for r in results)
     assert 0 < np.max(np.abs(r4 - r2)) < np.max(np.abs(r2 - r1))
+
+
+class StandIn:
+    """A stand-in for a jitted function (`lower(*args).compile()`): its compile records its
+    name, sets `started`, waits up to 10 s for `release` and raises `error` (each if given)."""
+
+    def __init__(self, name, seen, started=None, release=None, error=None):
+        self.name, self.seen, self.started, self.release, self.error = name, seen, started, release, error
+
+    def lower(self, *args):
+        return self
+
+    def compile(self):
+        self.seen.append(self.name)
+        for event, act in ((self.started, "set"), (self.release, "wait")):
+            if event is not None:
+                getattr(event, act)(*([10.0] if act == "wait" else []))
+        if self.error is not None:
+            raise self.error
+
+
+def test_compile_ahead_compiles_each_name_once_two_at_a_time_and_drops_the_rest_on_exit():
+    seen, c_started, release = [], threading.Event(), threading.Event()
+    with CompileAhead() as ahead:
+        ahead.submit("a", StandIn("a", seen, release=release), 1)
+        ahead.submit("a", StandIn("a again", seen), 1)  # the name is taken: not compiled
+        ahead.submit("b", StandIn("b", seen, error=ValueError("no")), 1)
+        ahead.wait("b")  # a failed compile is not raised by wait
+        ahead.wait("never submitted")
+        assert seen == ["a", "b"]
+        ahead.submit("c", StandIn("c", seen, started=c_started, release=release), 1)
+        assert c_started.wait(10.0), "c did not run beside a: not two workers"
+        ahead.submit("d", StandIn("d", seen), 1)  # no free worker: dropped on exit
+        ahead.submit("e", StandIn("e", seen), 1)
+        leaving = time.perf_counter()
+    assert time.perf_counter() - leaving < 5.0, "the exit waited for the running compiles"
+    release.set()
+    ahead.wait("a")
+    ahead.wait("c")
+    time.sleep(0.2)  # a compile not dropped would start now
+    assert seen == ["a", "b", "c"]
+
+
+def signature(args):
+    """What JAX's cache keys a call on: each argument's shape, dtype and weak type (a model
+    as itself)."""
+    return [
+        arg
+        if isinstance(arg, PCC)
+        else jax.tree.map(lambda a: (a.shape, a.dtype, a.weak_type), jax.eval_shape(lambda x: x, arg))
+        for arg in args
+    ]
+
+
+def test_the_programs_compiled_ahead_are_those_the_fit_calls_later():
+    """`submit_fit_programs` compiles the probe, each log's open loop and the fit of its
+    start for arguments of the shapes and dtypes the later calls give them (here with 3
+    sub-steps and another smoothing window), so these calls find them in JAX's cache."""
+    log = simulated_log(18, seed=1)  # the log of segments(seed=1): one compile of simulate
+    seg, short = segments(seed=1), dataclasses.replace(log, t=log.t[:12], q=log.q[:12], tau=log.tau[:12])
+    problem = problem_of(seg, FreeSet(("kb", "ke"), 2))
+    theta = jnp.log(jnp.concatenate([PARAMS.kb, PARAMS.ke]))
+    submitted = {}
+    recorder = type("Recorder", (), {"submit": lambda self, name, *job: submitted.setdefault(name, job)})()
+    submit_fit_programs(recorder, problem, "fd", theta, seg.y0, [log, short])
+    assert list(submitted) == ["blocks", "probe", "open_loop18", "fit_state", "open_loop12"]
+    called = {}
+
+    def spy(name):
+        def record(*args):
+            called[name] = args
+            raise StopIteration  # the arguments are all this test needs
+
+        return record
+
+    params, calls = problem.params(theta), {"probe": (output_error, "_probe"),
+        "open_loop18": (output_error, "open_loop"), "fit_state": (predict, "fit_state")}  # fmt: skip
+    for name, (module, attribute) in calls.items():
+        assert submitted[name][0] is getattr(module, attribute)
+        with pytest.MonkeyPatch.context() as patch, pytest.raises(StopIteration):
+            patch.setattr(module, attribute, spy(name))
+            if name == "probe":
+                output_error.substeps_at(MODEL, params, [log.q[3]], DT)
+            else:
+                initial = "rest" if name == "open_loop18" else "fit"
+                predict.predict_one(MODEL, params, log, np.full(4, 0.01), 3, initial, window_s=0.07)
+        assert signature(submitted[name][1:]) == signature(called[name]), name
 
 
 SPREAD_WORKER = """
