@@ -82,6 +82,7 @@ def test_fit_figures_show_each_channel_its_noise_band_and_the_loss(figures):
         np.testing.assert_allclose(figure.get_size_inches(), [11.0, 2.2 * 2 + 0.8])
     assert [text.get_text() for text in fit.axes[0].get_legend().get_texts()] == ["measured", "simulated"]
     assert all(ax.get_legend() is None for ax in fit.axes[1:])
+    np.testing.assert_allclose(loss.get_size_inches(), [5.0, 3.5])
     (ax,) = loss.axes
     np.testing.assert_array_equal(ax.get_lines()[0].get_xydata(), [[0, 3.0], [1, 2.0], [2, 1.0]])
     assert (ax.get_yscale(), ax.get_xlabel(), ax.get_ylabel(), ax.get_title()) == (
@@ -123,6 +124,8 @@ def test_monte_carlo_figures_show_the_bands_the_tip_path_and_the_histograms(figu
     mc_plots.write_plots(result, tmp_path, histograms=["kappa1", "tip_z"])
     (envelopes, dpi), (tip, _), (histograms, _) = figures
     assert dpi == 110 and [len(f.axes) for f, _ in figures] == [6, 1, 2]
+    sizes = [f.get_size_inches() for f, _ in figures]
+    np.testing.assert_allclose(sizes, [[3.2 * 2, 7.5], [5.5, 4.5], [3.4 * 2, 3.2]])
     grid = [envelopes.axes[i] for i in (0, 2, 4, 5)]  # (3, 2) axes: one section, then the tip
     assert [ax.get_visible() for ax in envelopes.axes] == [True, False, True, False, True, True]
     assert envelopes.get_suptitle() == "4 of 5 rollouts ok"
