@@ -122,8 +122,9 @@ def test_statistics_match_numpy_over_stored_trajectories(reference):
 
 def test_final_histogram_edges_are_the_last_times_bins_with_open_ends(reference):
     """At t1: the outer edges reach the extremes (an open bin each side), the inner ones are
-    the last time's `n_bins` equal bins over `[hist_lo, hist_hi]`."""
-    _, result = reference
+    the last time's `n_bins` equal bins over `[hist_lo, hist_hi]`, and the counts are the
+    stored successful rollouts' at the last time."""
+    out, result = reference
     edges, n_bins = result.final_edges, result.final_counts.shape[1] - 2
     lo, hi = result.hist_lo[-1], result.hist_hi[-1]
     inner = lo[:, None] + (hi - lo)[:, None] * np.arange(n_bins + 1) / n_bins
@@ -131,6 +132,9 @@ def test_final_histogram_edges_are_the_last_times_bins_with_open_ends(reference)
     np.testing.assert_array_equal(edges[:, 0], np.fmin(result.min[-1], lo))
     np.testing.assert_array_equal(edges[:, -1], np.fmax(result.max[-1], hi))
     assert np.all(np.diff(edges, axis=1) >= 0)
+    stored = mc.load_trajectories(out)
+    x = np.concatenate([stored["q"], stored["tip"]], axis=-1)[stored["code"] == 0][:, -1:]
+    np.testing.assert_array_equal(result.final_counts, bin_counts(x, lo[None], hi[None], n_bins)[0])
 
 
 def test_histogram_edges_come_from_the_first_samples_rollouts(reference):
