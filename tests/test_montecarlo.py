@@ -122,8 +122,9 @@ def test_statistics_match_numpy_over_stored_trajectories(reference):
 
 def test_final_histogram_edges_are_the_last_times_bins_with_open_ends(reference):
     """At t1: the outer edges reach the extremes (an open bin each side), the inner ones are
-    the last time's `n_bins` equal bins over `[hist_lo, hist_hi]`."""
-    _, result = reference
+    the last time's `n_bins` equal bins over `[hist_lo, hist_hi]`, and the counts are the
+    stored successful rollouts' at the last time."""
+    out, result = reference
     edges, n_bins = result.final_edges, result.final_counts.shape[1] - 2
     lo, hi = result.hist_lo[-1], result.hist_hi[-1]
     inner = lo[:, None] + (hi - lo)[:, None] * np.arange(n_bins + 1) / n_bins
@@ -131,6 +132,9 @@ def test_final_histogram_edges_are_the_last_times_bins_with_open_ends(reference)
     np.testing.assert_array_equal(edges[:, 0], np.fmin(result.min[-1], lo))
     np.testing.assert_array_equal(edges[:, -1], np.fmax(result.max[-1], hi))
     assert np.all(np.diff(edges, axis=1) >= 0)
+    stored = mc.load_trajectories(out)
+    x = np.concatenate([stored["q"], stored["tip"]], axis=-1)[stored["code"] == 0][:, -1:]
+    np.testing.assert_array_equal(result.final_counts, bin_counts(x, lo[None], hi[None], n_bins)[0])
 
 
 def test_histogram_edges_come_from_the_first_samples_rollouts(reference):
@@ -328,6 +332,32 @@ def test_run_plan_cuts_samples_into_units_calls_and_chunks():
     assert shares == [range(1), range(1, 2), range(2, 4)]
     one = mc.run.RunPlan(50, 8, 32, ("cpu0",), 0, 1)
     assert one.n_chunks == 2 and list(one.calls(1)) == [4, 5, 6]
+
+
+def test_pilot_fetches_the_calls_of_the_first_256_samples_and_keeps_them_for_the_chunks():
+    """300 samples, batches of 8 on 2 devices: the pilot runs the calls at units 0, 2, ..., 30
+    (samples 0-255, `_PILOT_SAMPLES`) and no other, takes the edges from their successful
+    rollouts only, and keeps each call for its chunk, counted as done. A stand-in `start`
+    gives sample i the value i + t in every channel, and fails every fifth sample with 1e6."""
+    plan = mc.run.RunPlan(300, 8, 16, ("cpu0", "cpu1"), 0, 1)
+    fetched = []
+
+    def start(first_unit, advance):
+        fetched.append(first_unit)
+        index = first_unit * 8 + np.arange(16)
+        code = np.where(index % 5 == 0, 1, 0).astype(np.int32)
+        value = np.where(code[:, None] == 0, index[:, None] + np.arange(3.0), 1e6)  # (16, T = 3)
+        channels = np.repeat(value[:, :, None], 4, axis=2)
+        return mc.run.Rollouts(channels[..., :2], channels[..., 2:], code, code, 0.0 * index, None)
+
+    meter = mc.progress.Meter(None, plan.n_chunks, 300)
+    acc, cached = mc.run._pilot(start, plan, 10, meter)
+    assert fetched == sorted(cached) == list(range(0, 32, 2)) and meter.samples_done == 256
+    ok = np.array([i for i in range(256) if i % 5])
+    lo, hi = histogram_edges(np.repeat((ok[:, None] + np.arange(3.0))[:, :, None], 4, axis=2), 10)
+    np.testing.assert_array_equal(acc.lo, lo)
+    np.testing.assert_array_equal(acc.hi, hi)
+    assert acc.lo[0, 0] == 1 - 0.25 * 253
 
 
 def test_automatic_batch_fits_the_memory_cap_and_the_run():
