@@ -90,6 +90,32 @@ def test_fit_figures_show_each_channel_its_noise_band_and_the_loss(figures):
     )  # fmt: skip
 
 
+def test_observation_figure_has_a_panel_per_axis_in_mm_and_rad(figures):
+    """Markers and a tip angle: x and z panels in mm, the angle in rad, each coordinate's
+    measured dots and predicted line on its own axis's panel, named in the legend."""
+    t = np.linspace(0.0, 0.4, 5)
+    names = ("m1_x", "m1_z", "tip_x", "tip_z", "tip_theta")
+    measured = np.arange(25.0).reshape(5, 5)
+    identify_plots.observations_png(t, names, measured, measured + 0.5, "prediction of b.csv")
+    ((fig, dpi),) = figures
+    assert dpi == identify_plots.DPI and len(fig.axes) == 3
+    for ax, axis, unit, columns, scale in zip(fig.axes, "xz", ("mm", "mm"), ((0, 2), (1, 3)), (1e3, 1e3)):
+        assert ax.get_ylabel() == f"{axis} [{unit}]"
+        lines = ax.get_lines()
+        for k, j in enumerate(columns):
+            np.testing.assert_array_equal(lines[2 * k].get_xydata(), np.stack([t, scale * measured[:, j]], 1))
+            np.testing.assert_array_equal(
+                lines[2 * k + 1].get_xydata(), np.stack([t, scale * (measured[:, j] + 0.5)], 1)
+            )
+        assert [text.get_text() for text in ax.get_legend().get_texts()] == [names[j] for j in columns]
+    (dots, line) = fig.axes[2].get_lines()
+    np.testing.assert_array_equal(dots.get_xydata(), np.stack([t, measured[:, 4]], 1))
+    np.testing.assert_array_equal(line.get_xydata(), np.stack([t, measured[:, 4] + 0.5], 1))
+    assert fig.axes[2].get_ylabel() == "theta [rad]" and fig.axes[2].get_xlabel() == "t [s]"
+    assert fig.axes[0].get_title() == "prediction of b.csv"
+    np.testing.assert_allclose(fig.get_size_inches(), [9.0, 9.0])
+
+
 def result_with_tip():
     """One section, 6 times, levels 0.1 0.25 0.3 0.5 0.75 0.9 (0.3 has no partner), an
     end-of-run histogram of 80 inner bins; every statistic distinct."""
