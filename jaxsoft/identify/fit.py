@@ -224,8 +224,9 @@ def fit(
     with CompileAhead() as ahead:
         start_vars = jnp.zeros(problem.free.size)
         submit_fit_programs(
-            ahead, spread, jacobian, start_vars, spread.segments.y0, [p[1] for p in predictions]
-        )
+            ahead, spread, jacobian, start_vars, spread.segments.y0, [p[1] for p in predictions],
+            window_s, initial,
+        )  # fmt: skip
         start, start_warnings = starting_point(problem, logs, init, window_s)
         timings["initializer"] = time.perf_counter() - begin
         ahead.wait("probe")
