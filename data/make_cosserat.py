@@ -2,6 +2,7 @@
 
     pip install -e .[cosserat]          # pyelastica 1.0.0 (not needed by jaxsoft itself)
     python data/make_cosserat.py [PROGRAM...] [--out DIR] [--duration S] [--seed K] [--force]
+                                 [--split K] [--markers]
 
 PROGRAMs: `chirp` (the bundled log's inputs, read back from `data/cosserat_rod_chirp.csv`:
 reproduces it), `sag` (gravity only, from straight at rest), `decay` (couples and axial
@@ -25,7 +26,10 @@ linearly interpolated in between, as the fit assumes. Logged: `d_i` (section arc
 length), `kappa_i` (tangent-angle change over the section / d_i, angles at the section
 boundaries from the neighbouring elements) with Gaussian noise (0.5 mm, 0.02 1/m) from
 `--seed`, and the generalized forces `Q_d = f + M kappa`, `Q_kappa = M d` (noise-free
-states). Every log except `sag` starts at rest in static equilibrium under gravity and
+states). `--split K` also writes `<name>_pcc<3K>.csv` from the same simulation: the same
+measure over K equal sub-sections per rod section (elements 21, 21, 21, 21, 24, 24 for
+K = 2), each rod section's f and M acting on its sub-sections, noise from its own seed.
+Every log except `sag` starts at rest in static equilibrium under gravity and
 its inputs at t = 0 (reached with heavy damping before t = 0).
 
 PyElastica position Verlet with dt = 20 us: about 5e5 steps per 10 s of log (the run time
@@ -239,22 +243,31 @@ def build_rod(recipe):
     return rod, youngs, counts
 
 
-def measure(rod, counts):
-    """`(d (N,), kappa (N,))` of the rod: section arc lengths and mean curvatures."""
-    edge = np.diff(rod.position_collection[[0, 2]], axis=1)
-    lengths = np.linalg.norm(edge, axis=0)
-    angle = np.unwrap(np.arctan2(edge[1], edge[0]))
+def split_counts(counts, split):
+    """Element counts `(N split,)` of `split` near-equal sub-sections per section (42 -> 21, 21)."""
+    return np.concatenate([np.diff(np.round(np.linspace(0, c, split + 1))).astype(int) for c in counts])
+
+
+def measure(xz, counts):
+    """`(d (..., N), kappa (..., N))` of node positions `xz` `(..., 2, nodes)` (x, z), m: arc
+    lengths and mean curvatures (tangent-angle change / d) of the sections of `counts`
+    elements, angles at the section boundaries from the neighbouring elements."""
+    edge = np.diff(xz, axis=-1)
+    lengths = np.linalg.norm(edge, axis=-2)
+    angle = np.unwrap(np.arctan2(edge[..., 1, :], edge[..., 0, :]), axis=-1)
     bounds = np.concatenate([[0], np.cumsum(counts)])
-    node_angle = np.concatenate([[0.0], (angle[:-1] + angle[1:]) / 2, [1.5 * angle[-1] - 0.5 * angle[-2]]])
-    d = np.add.reduceat(lengths, bounds[:-1])
-    return d, (node_angle[bounds[1:]] - node_angle[bounds[:-1]]) / d
+    node_angle = np.concatenate(
+        [np.zeros_like(angle[..., :1]), (angle[..., :-1] + angle[..., 1:]) / 2,
+         1.5 * angle[..., -1:] - 0.5 * angle[..., -2:-1]], axis=-1,
+    )  # fmt: skip
+    d = np.add.reduceat(lengths, bounds[:-1], axis=-1)
+    return d, (node_angle[..., bounds[1:]] - node_angle[..., bounds[:-1]]) / d
 
 
 def simulate(recipe, t, force, couple, dt=DT_S, settle=True, progress=None):
     """Run the rod through sampled inputs `force`, `couple` `(T, N)` (linear in between).
 
-    **Returns:** `(d (T, N), kappa (T, N), xz (T, 2, nodes))` noise-free, m and 1/m, and
-    the node positions (x, z) m.
+    **Returns:** the node positions (x, z) `(T, 2, nodes)`, m (`measure` gives d and kappa).
     """
     import elastica as ea
 
@@ -309,25 +322,22 @@ def simulate(recipe, t, force, couple, dt=DT_S, settle=True, progress=None):
         damping.rate = MASS_DAMPING_PER_S
         rod.velocity_collection[:] = 0.0
         rod.omega_collection[:] = 0.0
-    d, kappa = np.zeros((t.size, counts.size)), np.zeros((t.size, counts.size))
     xz = np.zeros((t.size, 2, N_ELEMENTS + 1))
-    d[0], kappa[0] = measure(rod, counts)
     xz[0] = rod.position_collection[[0, 2]]
     for k in range(1, t.size):
         for _ in range(steps_per_sample):
             time = stepper.step(sim, time, dt)
-        d[k], kappa[k] = measure(rod, counts)
         xz[k] = rod.position_collection[[0, 2]]
-        if not np.all(np.isfinite(d[k])):
+        if not np.all(np.isfinite(xz[k])):
             raise FloatingPointError(f"the rod simulation diverged at t = {t[k]:.3f} s")
         if progress and k % round(1.0 / sample_dt) == 0:
             progress(f"t = {t[k]:.1f} s")
-    return d, kappa, xz
+    return xz
 
 
 def make_log(recipe, program, duration=10.0, seed=0, progress=None):
-    """Simulate one program. **Returns:** `(t, q_noisy (T, 2N), tau (T, 2N), q_clean, seconds,
-    markers)`, `markers` `(t, y (T, 2 M) noisy, u (T, 2N) = [f, M])` of `MARKER_ARC_M`."""
+    """Simulate one program. **Returns:** `(t, xz (T, 2, nodes), f (T, 3), M (T, 3), seconds)`:
+    the node positions (x, z), m, of `simulate` and its inputs, N and N m."""
     if program == "chirp":
         t, force, couple = inputs_from_log(HERE / "cosserat_rod_chirp.csv")
         keep = t <= duration + 1e-9
@@ -336,20 +346,60 @@ def make_log(recipe, program, duration=10.0, seed=0, progress=None):
         t = np.arange(round(duration * RATE_HZ) + 1) / RATE_HZ
         force, couple = program_inputs(program, t, seed)
     start = clock.perf_counter()
-    d, kappa, xz = simulate(recipe, t, force, couple, settle=program != "sag", progress=progress)
-    seconds = clock.perf_counter() - start
+    xz = simulate(recipe, t, force, couple, settle=program != "sag", progress=progress)
+    return t, xz, force, couple, clock.perf_counter() - start
+
+
+def joint_log(recipe, program, seed, xz, force, couple, split=1):
+    """The joint-space log of `split` PCC sections per rod section from a simulation:
+    `(q (T, 2 N split) noisy, tau (T, 2 N split), q_clean)`. Each rod section's tension f
+    and couple M act on its sub-sections j (`jaxsoft.actuation.AxialForce/Couple` spans):
+    `Q_d_j = f + M kappa_j`, `Q_kappa_j = M d_j` (noise-free states)."""
+    d, kappa = measure(xz, split_counts(section_elements(recipe), split))
     noise = recipe["measurement_noise"]
-    rng = np.random.default_rng([seed, PROGRAMS.index(program)])
+    key = [seed, PROGRAMS.index(program)] + ([] if split == 1 else [2, split])  # split 1: the old seeds
     q_clean = np.concatenate([d, kappa], axis=1)
     sigma = np.repeat([noise["d_std_m"], noise["kappa_std_per_m"]], d.shape[1])
-    q = q_clean + rng.normal(size=q_clean.shape) * sigma
-    tau = np.concatenate([force + couple * kappa, couple * d], axis=1)
-    nodes = np.round(np.asarray(MARKER_ARC_M) / np.sum(recipe["rod"]["rest_lengths_m"]) * N_ELEMENTS).astype(
-        int
-    )
-    y = xz[:, :, nodes].transpose(0, 2, 1).reshape(t.size, -1)  # m1_x, m1_z, m2_x, ...
+    q = q_clean + np.random.default_rng(key).normal(size=q_clean.shape) * sigma
+    force, couple = np.repeat(force, split, axis=1), np.repeat(couple, split, axis=1)
+    return q, np.concatenate([force + couple * kappa, couple * d], axis=1), q_clean
+
+
+def marker_log(recipe, program, seed, t, xz, force, couple):
+    """`(t, y (T, 2 M) noisy, u (T, 2N) = [f, M])`: the node positions at `MARKER_ARC_M`
+    (m1_x, m1_z, m2_x, ...), m, and the raw inputs."""
+    arc = np.asarray(MARKER_ARC_M) / np.sum(recipe["rod"]["rest_lengths_m"])
+    y = xz[:, :, np.round(arc * N_ELEMENTS).astype(int)].transpose(0, 2, 1).reshape(t.size, -1)
     y = y + np.random.default_rng([seed, PROGRAMS.index(program), 1]).normal(size=y.shape) * MARKER_NOISE_M
-    return t, q, tau, q_clean, seconds, (t, y, np.concatenate([force, couple], axis=1))
+    return t, y, np.concatenate([force, couple], axis=1)
+
+
+def section_shares(meta, split):
+    """`(N split,)`: each sub-section's share of its rod section (d*_j / d*_i, its element count's)."""
+    counts = section_elements(meta)
+    return split_counts(counts, split) / np.repeat(counts, split)
+
+
+def split_sections(meta, split):
+    """The per-section sidecar entries of `split` PCC sections per rod section: n_sections,
+    section_mass_kg and `expected_pcc_stiffness_from_rod_theory` (kb = E I of the parent,
+    ke = E A / d*_j, rest lengths d*_j; the parent's in proportion to the element counts)."""
+    share = section_shares(meta, split)
+    out = {
+        "n_sections": int(meta["n_sections"]) * split,
+        "section_mass_kg": (np.repeat(meta["section_mass_kg"], split) * share).tolist(),
+    }
+    expected = meta.get("expected_pcc_stiffness_from_rod_theory")
+    if expected is not None:
+        kb, ke, rest = (
+            np.repeat(expected[k], split)
+            for k in ("kb_Nm2 (=E I)", "ke_N_per_m (=E A / d*)", "rest_length_m")
+        )
+        out["expected_pcc_stiffness_from_rod_theory"] = {
+            "kb_Nm2 (=E I)": kb.tolist(), "ke_N_per_m (=E A / d*)": (ke / share).tolist(),
+            "rest_length_m": (rest * share).tolist(),
+        }  # fmt: skip
+    return out
 
 
 def marker_sidecar(meta, split=1):
@@ -358,8 +408,7 @@ def marker_sidecar(meta, split=1):
     each rod section (N, N m) as raw channels; `split` PCC sections per rod section (2: a
     6-section model of the 3-section rod, its inputs over the section pairs)."""
     n = int(meta["n_sections"])
-    lengths = np.repeat(np.asarray(meta["rod"]["rest_lengths_m"]) / split, split).tolist()
-    masses = np.repeat(np.asarray(meta["section_mass_kg"]) / split, split).tolist()
+    lengths = (np.repeat(meta["rod"]["rest_lengths_m"], split) * section_shares(meta, split)).tolist()
     spans = [[split * i + 1, split * (i + 1)] for i in range(n)]
     keep = (
         "description",
@@ -369,18 +418,20 @@ def marker_sidecar(meta, split=1):
         "expected_pcc_stiffness_from_rod_theory",
         "damping",
     )
-    return {key: meta[key] for key in keep if key in meta} | {
-        "n_sections": n * split,
-        "section_mass_kg": masses,
-        "section_lengths_m": lengths,
-        "markers": [{"arc_length_m": s} for s in MARKER_ARC_M],
-        "marker_noise_m": MARKER_NOISE_M,
-        "inputs": [{"unit": "N", "actuator": {"kind": "axial", "sections": span}} for span in spans]
-        + [{"unit": "N m", "actuator": {"kind": "couple", "sections": span}} for span in spans],
-        "generator": dict(
-            meta.get("generator", {}), markers="node positions at the markers' rest arc lengths"
-        ),
-    }
+    return (
+        {key: meta[key] for key in keep if key in meta}
+        | split_sections(meta, split)
+        | {
+            "section_lengths_m": lengths,
+            "markers": [{"arc_length_m": s} for s in MARKER_ARC_M],
+            "marker_noise_m": MARKER_NOISE_M,
+            "inputs": [{"unit": "N", "actuator": {"kind": "axial", "sections": span}} for span in spans]
+            + [{"unit": "N m", "actuator": {"kind": "couple", "sections": span}} for span in spans],
+            "generator": dict(
+                meta.get("generator", {}), markers="node positions at the markers' rest arc lengths"
+            ),
+        }
+    )
 
 
 DESCRIPTIONS = {
@@ -446,26 +497,54 @@ def main(argv=None):
         help="also write <name>_markers.csv: an experiment log of marker positions (MARKER_ARC_M, 1 mm noise) "
         "and the raw inputs, with sidecars for 3 PCC sections (.json) and 6 (_pcc6.json)",
     )  # fmt: skip
+    parser.add_argument(
+        "--split", type=int, default=1,
+        help="also write <name>_pcc<3K>.csv: the joint-space log of K equal PCC sub-sections per rod section "
+        "(default 1: none), from the same simulation",
+    )  # fmt: skip
     args = parser.parse_args(argv)
+    if args.split < 1:
+        raise SystemExit(f"--split must be a positive integer, got {args.split}")
     recipe = load_recipe()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for program in args.programs:
         path = out / f"cosserat_rod_{program}.csv"
-        if path.exists() and not args.force:
-            raise SystemExit(f"{path} exists (use --force to overwrite)")
-        t, q, tau, _, seconds, markers = make_log(
+        split_path = out / f"cosserat_rod_{program}_pcc{3 * args.split}.csv"
+        for p in (path, split_path) if args.split > 1 else (path,):
+            if p.exists() and not args.force:
+                raise SystemExit(f"{p} exists (use --force to overwrite)")
+        t, xz, f, m, seconds = make_log(
             recipe,
             program,
             args.duration,
             args.seed,
-            progress=lambda m, p=program: print(f"{p}: {m}", file=sys.stderr),
+            progress=lambda msg, p=program: print(f"{p}: {msg}", file=sys.stderr),
         )
         meta = sidecar(recipe, program, args.duration, args.seed, seconds)
+        q, tau, _ = joint_log(recipe, program, args.seed, xz, f, m)
         write(path, t, q, tau, meta, force=args.force)
         print(f"{path}: {t.size} samples, simulated in {seconds:.0f} s")
+        if args.split > 1:
+            q, tau, _ = joint_log(recipe, program, args.seed, xz, f, m, split=args.split)
+            write(split_path, t, q, tau, split_sidecar(meta, args.split), force=args.force)
+            print(f"{split_path}: {q.shape[1] // 2} PCC sections")
         if args.markers:
+            markers = marker_log(recipe, program, args.seed, t, xz, f, m)
             write_markers(path.with_name(f"{path.stem}_markers.csv"), markers, meta, force=args.force)
+
+
+def split_sidecar(meta, split):
+    """The sidecar of the `split`-section-per-rod-section joint log from the q log's `meta`."""
+    n = int(meta["n_sections"]) * split
+    columns = (
+        f"t [s], d1..d{n} [m] arc lengths and kappa1..kappa{n} [1/m] mean curvatures of {split} equal "
+        f"sub-sections per rod section (element counts {split_counts(section_elements(meta), split).tolist()}), "
+        f"tau1..tau{n} [N] and tau{n + 1}..tau{2 * n} [N m^2]: the generalized forces of each rod section's "
+        "axial force f and couple M over its sub-sections j (Q_d_j = f + M kappa_j, Q_kappa_j = M d_j)"
+    )
+    generator = dict(meta["generator"], split=split, noise_seed=f"[seed, program index, 2, {split}]")
+    return meta | {"columns": columns, "generator": generator} | split_sections(meta, split)
 
 
 def write_markers(path, markers, meta, force=False):
