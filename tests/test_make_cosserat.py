@@ -91,3 +91,84 @@ def test_marker_sidecars_describe_the_rod_for_three_and_six_sections(split):
     recipe = make_cosserat.load_recipe()
     assert np.sum(meta["section_mass_kg"]) == pytest.approx(np.sum(recipe["section_mass_kg"]), rel=1e-14)
     assert np.sum(meta["section_lengths_m"]) == pytest.approx(1.1, rel=1e-14)
+
+
+def bent_rod(samples=3, seed=0):
+    """Node positions `(T, 2, 133)` of stretched rods with tangent angle `theta(s) = a s +
+    b s^2` at the elements' middles (`s`: rest arc length, m), and `theta` as a function."""
+    rng = np.random.default_rng(seed)
+    a, b = rng.uniform(-3, 3, (samples, 1)), rng.uniform(-4, 4, (samples, 1))
+    h = 1.1 / make_cosserat.N_ELEMENTS
+    angle = (
+        a * (np.arange(make_cosserat.N_ELEMENTS) + 0.5) * h
+        + b * ((np.arange(make_cosserat.N_ELEMENTS) + 0.5) * h) ** 2
+    )
+    length = h * rng.uniform(0.99, 1.01, angle.shape)
+    edge = np.stack([np.cos(angle), np.sin(angle)], 1) * length[:, None]
+    xz = np.concatenate([np.zeros((samples, 2, 1)), np.cumsum(edge, -1)], -1)
+    return xz, length, lambda s: a * s + b * s**2
+
+
+def test_split_logs_measure_sub_sections_of_the_rod_sections():
+    """`--split 2`: sub-sections of 21, 21, 21, 21, 24, 24 elements, their arc lengths and
+    tangent-angle changes / length; lengths sum to their rod section's and their curvatures'
+    length-weighted mean is its curvature."""
+    recipe = make_cosserat.load_recipe()
+    counts = make_cosserat.section_elements(recipe)
+    sub = make_cosserat.split_counts(counts, 2)
+    assert sub.tolist() == [21, 21, 21, 21, 24, 24]
+    xz, length, theta = bent_rod()
+    d, kappa = make_cosserat.measure(xz, counts)
+    d6, kappa6 = make_cosserat.measure(xz, sub)
+    bounds = np.concatenate([[0], np.cumsum(sub)])
+    np.testing.assert_allclose(d6, np.add.reduceat(length, bounds[:-1], axis=1), rtol=1e-13)
+    s = bounds * 1.1 / make_cosserat.N_ELEMENTS
+    np.testing.assert_allclose(kappa6, (theta(s[1:]) - theta(s[:-1])) / d6, atol=5e-3)
+    pairs = (xz.shape[0], 3, 2)
+    np.testing.assert_allclose(d6.reshape(pairs).sum(-1), d, rtol=1e-14)
+    np.testing.assert_allclose((d6 * kappa6).reshape(pairs).sum(-1) / d, kappa, rtol=1e-12, atol=1e-12)
+    assert np.ptp(kappa6.reshape(pairs), -1).min() > 0.05  # the halves differ: a real test
+    # the 3-section measure is that of one sample at a time (the logs before --split)
+    np.testing.assert_array_equal(make_cosserat.measure(xz[1], counts)[1], kappa[1])
+
+
+def test_split_logs_generalized_forces_are_those_of_the_span_actuators():
+    """Each rod section's tension and couple act on its sub-sections as
+    `jaxsoft.actuation.AxialForce/Couple` over the span (a 6-section model of the rod)."""
+    from jaxsoft.actuation import AxialForce, Couple, generalized_force
+
+    recipe = make_cosserat.load_recipe()
+    rng = np.random.default_rng(2)
+    xz = bent_rod(seed=2)[0]
+    force, couple = rng.normal(0, 300, (3, 3)), rng.normal(0, 2, (3, 3))
+    q, tau, q_clean = make_cosserat.joint_log(recipe, "steps", 0, xz, force, couple, split=2)
+    assert q.shape == tau.shape == (3, 12)
+    spans = [(2 * i, 2 * i + 1) for i in range(3)]
+    actuators = tuple(AxialForce(*s) for s in spans) + tuple(Couple(*s) for s in spans)
+    for k in range(3):
+        expected = generalized_force(6, q_clean[k], np.concatenate([force[k], couple[k]]), actuators)
+        np.testing.assert_allclose(tau[k], expected, rtol=1e-12, atol=1e-12)
+    noise = recipe["measurement_noise"]
+    residual = (q - q_clean) / np.repeat([noise["d_std_m"], noise["kappa_std_per_m"]], 6)
+    assert 0.3 < residual.std() < 3
+    np.testing.assert_array_equal(make_cosserat.joint_log(recipe, "steps", 0, xz, force, couple)[1][:, :3],
+                                  force + couple * make_cosserat.measure(xz, [42, 42, 48])[1])  # fmt: skip
+
+
+def test_split_sidecar_holds_the_sub_sections_stiffness_and_mass():
+    """kb = E I of the parent section, ke = E A / d*_j doubles as d*_j halves, mass splits."""
+    recipe = make_cosserat.load_recipe()
+    meta = make_cosserat.split_sidecar(make_cosserat.sidecar(recipe, "steps", 10.0, 0, 1.0), 2)
+    expected, parent = (
+        meta["expected_pcc_stiffness_from_rod_theory"],
+        recipe["expected_pcc_stiffness_from_rod_theory"],
+    )
+    assert meta["n_sections"] == 6 and meta["generator"]["split"] == 2
+    np.testing.assert_allclose(expected["kb_Nm2 (=E I)"], np.repeat(parent["kb_Nm2 (=E I)"], 2), rtol=1e-15)
+    np.testing.assert_allclose(
+        expected["ke_N_per_m (=E A / d*)"], 2 * np.repeat(parent["ke_N_per_m (=E A / d*)"], 2), rtol=1e-14
+    )
+    np.testing.assert_allclose(expected["rest_length_m"], [0.175, 0.175, 0.175, 0.175, 0.2, 0.2], rtol=1e-14)
+    np.testing.assert_allclose(
+        meta["section_mass_kg"], np.repeat(recipe["section_mass_kg"], 2) / 2, rtol=1e-14
+    )
