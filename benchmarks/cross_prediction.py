@@ -15,8 +15,9 @@ the sidecar's `expected_pcc_stiffness_from_rod_theory`.
 `--damping` is passed through as the job's `[fit] damping` (`viscous`, the current model,
 is the default and passes nothing; `rayleigh`, `material`, sums such as
 `rayleigh+material` and `auto` once the dissipation models exist). Results are merged per
-damping model into `benchmarks/results/cross_prediction.json` and rendered to
-`cross_prediction.md`.
+damping model and number of PCC sections (the logs', e.g. 6 for `make_cosserat.py --split
+2`'s `_pcc6` logs) into `benchmarks/results/cross_prediction.json` and rendered to
+`cross_prediction.md`, one section each.
 """
 
 from __future__ import annotations
@@ -145,10 +146,11 @@ def markdown(results):
              "curvatures kappa (`-`: no channel of the group moves above 2 noise stds). kb error: kb / (E I) - 1 "
              f"per section. Targets: NRMSE <= {TARGET_NRMSE}, kb within {TARGET_KB:.0%}, fit <= {TARGET_FIT_S:g} s."),
              ""]  # fmt: skip
-    for damping, run in results["runs"].items():
-        rows = run["rows"]
+    for run in results["runs"].values():
+        rows, damping = run["rows"], run["damping"]
         names = [row["fit"] for row in rows]
-        lines += [f"## `--damping {damping}`", "", f"{run['machine']}, {run['date']}, `{run['command']}`", "",
+        lines += [f"## `--damping {damping}`, {run['n_sections']} PCC sections", "",
+                  f"{run['machine']}, {run['date']}, `{run['command']}` (job `{run['job']}`)", "",
                   (f"Load average at the start: {run['load_average']}; fit wall times on a shared machine, CPU "
                   "seconds (all threads) beside them."), ""]  # fmt: skip
         lines.append(
@@ -224,6 +226,11 @@ def fit_row(path, logs, args):
     return row
 
 
+def run_key(damping, n_sections):
+    """A run's key in `cross_prediction.json`: one run per damping model and section count."""
+    return f"{damping}, {n_sections} PCC sections"
+
+
 def machine():
     return f"{platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}"
 
@@ -255,12 +262,15 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     path = out / "cross_prediction.json"
     results = json.loads(path.read_text()) if path.exists() else {"runs": {}}
-    results["runs"][args.damping] = {
+    n = len(rows[0]["params"]["kb"])
+    results["runs"][run_key(args.damping, n)] = {
+        "damping": args.damping,
+        "n_sections": n,
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "machine": machine(),
         "load_average": load,
         "rows_at_once": args.jobs,
-        "command": f"python benchmarks/cross_prediction.py --damping {args.damping} --jobs {args.jobs}",
+        "command": " ".join(["python benchmarks/cross_prediction.py", *(argv or sys.argv[1:])]),
         "job": str(Path(args.job).resolve().relative_to(ROOT)),
         "rows": rows,
     }
