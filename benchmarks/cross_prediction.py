@@ -148,7 +148,7 @@ def markdown(results):
              ""]  # fmt: skip
     for run in results["runs"].values():
         rows, damping = run["rows"], run["damping"]
-        names = [row["fit"] for row in rows]
+        names = list(rows[0]["predictions"])  # every predicted log, also while rows are missing
         lines += [f"## `--damping {damping}`, {run['n_sections']} PCC sections", "",
                   f"{run['machine']}, {run['date']}, `{run['command']}` (job `{run['job']}`)", "",
                   (f"Load average at the start: {run['load_average']}; fit wall times on a shared machine, CPU "
@@ -197,7 +197,7 @@ def markdown(results):
 
 def fit_row(path, logs, args):
     """One row in a fresh process (cold cache); prints its summary."""
-    begin = time.perf_counter()
+    begin, load = time.perf_counter(), load_average()
     command = [
         sys.executable,
         __file__,
@@ -214,7 +214,7 @@ def fit_row(path, logs, args):
     if done.returncode:
         raise SystemExit(f"fitting {path} failed:\n{done.stderr[-4000:]}")
     row = json.loads(done.stdout.strip().splitlines()[-1])
-    row["process_wall_s"] = time.perf_counter() - begin
+    row["process_wall_s"], row["load_average"] = time.perf_counter() - begin, load
     kb = " ".join(f"{100 * v:+5.1f}%" for v in row["kb_relative_error"] or [])
     cells = "  ".join(
         f"{name} {'-' if c.get('kappa') is None else format(c['kappa'], '.2f')}"
@@ -255,30 +255,38 @@ def main(argv=None):
     if not logs:
         raise SystemExit("no Cosserat logs found (run python data/make_cosserat.py)")
     job_settings(args.job, args.damping)  # a bad --damping fails before any fit
-    load = " ".join(f"{x:.1f}" for x in os.getloadavg())
-    with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-        rows = list(pool.map(lambda path: fit_row(path, logs, args), logs))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "cross_prediction.json"
-    results = json.loads(path.read_text()) if path.exists() else {"runs": {}}
-    n = len(rows[0]["params"]["kb"])
-    results["runs"][run_key(args.damping, n)] = {
+    run = {
         "damping": args.damping,
-        "n_sections": n,
         "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "machine": machine(),
-        "load_average": load,
+        "load_average": load_average(),
         "rows_at_once": args.jobs,
         "command": " ".join(["python benchmarks/cross_prediction.py", *(argv or sys.argv[1:])]),
         "job": str(Path(args.job).resolve().relative_to(ROOT)),
-        "rows": rows,
+        "rows": [],
     }
+    with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
+        for row in pool.map(lambda path: fit_row(path, logs, args), logs):
+            run["rows"].append(row)
+            save(run, Path(args.out))  # row by row: a run stopped early keeps its finished rows
+
+
+def load_average():
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def save(run, out):
+    """Merge `run` into `out/cross_prediction.json` (keyed by `run_key`) and render the markdown."""
     from jaxsoft.io import write_json
 
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "cross_prediction.json"
+    results = json.loads(path.read_text()) if path.exists() else {"runs": {}}
+    run["n_sections"] = len(run["rows"][0]["params"]["kb"])
+    results["runs"][run_key(run["damping"], run["n_sections"])] = run
     write_json(path, results, force=True)
     (out / "cross_prediction.md").write_text(markdown(results) + "\n")
-    print(f"wrote {path} and {out / 'cross_prediction.md'}")
+    print(f"wrote {path} and {out / 'cross_prediction.md'} ({len(run['rows'])} rows)", flush=True)
 
 
 if __name__ == "__main__":
