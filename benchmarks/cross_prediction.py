@@ -15,8 +15,9 @@ the sidecar's `expected_pcc_stiffness_from_rod_theory`.
 `--damping` is passed through as the job's `[fit] damping` (`viscous`, the current model,
 is the default and passes nothing; `rayleigh`, `material`, sums such as
 `rayleigh+material` and `auto` once the dissipation models exist). Results are merged per
-damping model into `benchmarks/results/cross_prediction.json` and rendered to
-`cross_prediction.md`.
+damping model and number of PCC sections (the logs', e.g. 6 for `make_cosserat.py --split
+2`'s `_pcc6` logs) into `benchmarks/results/cross_prediction.json` and rendered to
+`cross_prediction.md`, one section each.
 """
 
 from __future__ import annotations
@@ -145,10 +146,11 @@ def markdown(results):
              "curvatures kappa (`-`: no channel of the group moves above 2 noise stds). kb error: kb / (E I) - 1 "
              f"per section. Targets: NRMSE <= {TARGET_NRMSE}, kb within {TARGET_KB:.0%}, fit <= {TARGET_FIT_S:g} s."),
              ""]  # fmt: skip
-    for damping, run in results["runs"].items():
-        rows = run["rows"]
-        names = [row["fit"] for row in rows]
-        lines += [f"## `--damping {damping}`", "", f"{run['machine']}, {run['date']}, `{run['command']}`", "",
+    for run in results["runs"].values():
+        rows, damping = run["rows"], run["damping"]
+        names = list(rows[0]["predictions"])  # every predicted log, also while rows are missing
+        lines += [f"## `--damping {damping}`, {run['n_sections']} PCC sections", "",
+                  f"{run['machine']}, {run['date']}, `{run['command']}` (job `{run['job']}`)", "",
                   (f"Load average at the start: {run['load_average']}; fit wall times on a shared machine, CPU "
                   "seconds (all threads) beside them."), ""]  # fmt: skip
         lines.append(
@@ -195,7 +197,7 @@ def markdown(results):
 
 def fit_row(path, logs, args):
     """One row in a fresh process (cold cache); prints its summary."""
-    begin = time.perf_counter()
+    begin, load = time.perf_counter(), load_average()
     command = [
         sys.executable,
         __file__,
@@ -212,7 +214,7 @@ def fit_row(path, logs, args):
     if done.returncode:
         raise SystemExit(f"fitting {path} failed:\n{done.stderr[-4000:]}")
     row = json.loads(done.stdout.strip().splitlines()[-1])
-    row["process_wall_s"] = time.perf_counter() - begin
+    row["process_wall_s"], row["load_average"] = time.perf_counter() - begin, load
     kb = " ".join(f"{100 * v:+5.1f}%" for v in row["kb_relative_error"] or [])
     cells = "  ".join(
         f"{name} {'-' if c.get('kappa') is None else format(c['kappa'], '.2f')}"
@@ -222,6 +224,11 @@ def fit_row(path, logs, args):
         f"{row['fit']:>10}: fit {row['fit_wall_s']:5.1f} s, kb error {kb} | kappa NRMSE {cells}", flush=True
     )
     return row
+
+
+def run_key(damping, n_sections):
+    """A run's key in `cross_prediction.json`: one run per damping model and section count."""
+    return f"{damping}, {n_sections} PCC sections"
 
 
 def machine():
@@ -248,27 +255,38 @@ def main(argv=None):
     if not logs:
         raise SystemExit("no Cosserat logs found (run python data/make_cosserat.py)")
     job_settings(args.job, args.damping)  # a bad --damping fails before any fit
-    load = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    run = {
+        "damping": args.damping,
+        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "machine": machine(),
+        "load_average": load_average(),
+        "rows_at_once": args.jobs,
+        "command": " ".join(["python benchmarks/cross_prediction.py", *(argv or sys.argv[1:])]),
+        "job": str(Path(args.job).resolve().relative_to(ROOT)),
+        "rows": [],
+    }
     with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-        rows = list(pool.map(lambda path: fit_row(path, logs, args), logs))
-    out = Path(args.out)
+        for row in pool.map(lambda path: fit_row(path, logs, args), logs):
+            run["rows"].append(row)
+            save(run, Path(args.out))  # row by row: a run stopped early keeps its finished rows
+
+
+def load_average():
+    return " ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def save(run, out):
+    """Merge `run` into `out/cross_prediction.json` (keyed by `run_key`) and render the markdown."""
+    from jaxsoft.io import write_json
+
     out.mkdir(parents=True, exist_ok=True)
     path = out / "cross_prediction.json"
     results = json.loads(path.read_text()) if path.exists() else {"runs": {}}
-    results["runs"][args.damping] = {
-        "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "machine": machine(),
-        "load_average": load,
-        "rows_at_once": args.jobs,
-        "command": f"python benchmarks/cross_prediction.py --damping {args.damping} --jobs {args.jobs}",
-        "job": str(Path(args.job).resolve().relative_to(ROOT)),
-        "rows": rows,
-    }
-    from jaxsoft.io import write_json
-
+    run["n_sections"] = len(run["rows"][0]["params"]["kb"])
+    results["runs"][run_key(run["damping"], run["n_sections"])] = run
     write_json(path, results, force=True)
     (out / "cross_prediction.md").write_text(markdown(results) + "\n")
-    print(f"wrote {path} and {out / 'cross_prediction.md'}")
+    print(f"wrote {path} and {out / 'cross_prediction.md'} ({len(run['rows'])} rows)", flush=True)
 
 
 if __name__ == "__main__":
