@@ -204,6 +204,7 @@ def test_a_prediction_of_the_experiment_with_the_truth_is_at_its_noise(experimen
     first 0.2 s, predicts every marker to the noise; a 30 % stiffer arm, or the rig's
     gains dropped for the sidecar's 1, predict it far worse."""
     from jaxsoft.identify.experiment_predict import predict_experiment
+    from jaxsoft.identify.output_error import substeps_at
 
     log, _ = experiment
     rig = {"gain": GAIN, "lag": LAG}
@@ -216,8 +217,18 @@ def test_a_prediction_of_the_experiment_with_the_truth_is_at_its_noise(experimen
     assert np.all(over_noise(TRUE, rig) < 1.2)
     assert np.max(over_noise(dataclasses.replace(TRUE, kb=TRUE.kb * 1.3), rig)) > 3
     assert np.max(over_noise(TRUE, {"lag": LAG})) > 3
-    with pytest.raises(ValueError, match="2 inputs but the channels' gain has shape"):
-        predict_experiment(TRUE, log, channels={"gain": np.ones(3)})
+    for size in (1, 3):
+        with pytest.raises(ValueError, match=rf"2 inputs but the channels' gain has shape \({size},\)"):
+            predict_experiment(TRUE, log, channels={"gain": np.ones(size)})
+    # From rest at the inverted first frame, with the fits' sub-steps (omega h <= 0.5) there:
+    # several for an arm 100 times stiffer in extension.
+    stiff = dataclasses.replace(TRUE, ke=TRUE.ke * 100)
+    rest = predict_experiment(stiff, log, channels=rig, initial="rest")
+    q0, qd0 = np.split(rest.initial_state, 2)
+    inverted, _ = invert_experiment(log)
+    np.testing.assert_allclose(q0, inverted.q[0], atol=3e-3)
+    assert np.all(qd0 == 0) and rest.entry["initial"] == "rest"
+    assert rest.entry["n_sub"] == substeps_at(MODEL, stiff, [q0], DT_U)[0] > 1
     with pytest.raises(ValueError, match="initial must be one of"):
         predict_experiment(TRUE, log, initial="zero")
 

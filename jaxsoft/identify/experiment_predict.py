@@ -65,10 +65,10 @@ def predict_experiment(params, log, *, model=None, channels=None, calibration=No
     run = ObservedRun.of(log, actuators, noise_std)
     inversion, _ = invert_experiment(log, model)
     y0 = initial_states(inversion.determined_q(), run.t_obs, [0.0], window_s)[0]  # at the first input
-    n = model.n_sections
-    n_sub, _ = substeps_at(model, params, [y0[: 2 * n]], float(run.dt_u), omega_dt)
+    q0, qd0 = np.split(y0, 2)
+    n_sub, _ = substeps_at(model, params, [q0], float(run.dt_u), omega_dt)
     if initial == "rest":
-        y0[2 * n :] = 0.0
+        y0 = np.concatenate([q0, np.zeros_like(qd0)])
     elif initial == "fit":
         window = _first_window(run, fit_window_s)
         y0 = np.asarray(
