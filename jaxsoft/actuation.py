@@ -174,6 +174,11 @@ class Channels:
     def identity(cls, k, dtype=float):
         return cls(jnp.ones(k, dtype), jnp.zeros(k, dtype), jnp.zeros(k, dtype))
 
+    def updated(self, values):
+        """These channels with the fields a dict `values` gives (`{gain, offset, lag}`, `(K,)`)."""
+        return Channels(**{f.name: jnp.asarray(values.get(f.name, getattr(self, f.name)), float)
+                           for f in dataclasses.fields(Channels)})  # fmt: skip
+
 
 def lagged(u, dt, lag):
     """First-order lag `lag x' = u - x` of inputs `u` `(T, K)` sampled every `dt` s and

@@ -108,10 +108,7 @@ def _channels(given, sidecar, k_u, where):
     """The channels to drive the arm: `given` (a `Channels` or a dict of its fields, the
     rest from the sidecar) or the `sidecar`'s, checked against the log's `k_u` inputs."""
     if isinstance(given, dict):
-        given = Channels(**{
-            f.name: jnp.asarray(given.get(f.name, getattr(sidecar, f.name)), float)
-            for f in dataclasses.fields(Channels)
-        })  # fmt: skip
+        given = sidecar.updated(given)
     channels = sidecar if given is None else given
     for f in dataclasses.fields(Channels):
         size = np.asarray(getattr(channels, f.name)).shape

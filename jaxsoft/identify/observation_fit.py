@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.actuation import Channels, effective_inputs
+from jaxsoft.actuation import effective_inputs
 from jaxsoft.experiment import actuators_from_meta, invert_experiment, load_experiment
 from jaxsoft.identify.compile_ahead import CompileAhead
 from jaxsoft.identify.equation_error import initialize as equation_error
@@ -346,11 +346,7 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     model = PCC(log.n_sections) if model is None else model
     actuators, sidecar_channels = actuators_from_meta(log.meta, log.n_sections, where)
     if isinstance(channels, dict):
-        given = {
-            f.name: channels.get(f.name, getattr(sidecar_channels, f.name))
-            for f in dataclasses.fields(Channels)
-        }
-        channels = Channels(**{name: jnp.asarray(value, float) for name, value in given.items()})
+        channels = sidecar_channels.updated(channels)
     channels = sidecar_channels if channels is None else channels
     if "lag" in free:
         channels = dataclasses.replace(channels, lag=jnp.where(channels.lag > 0, channels.lag, LAG_START_S))
