@@ -22,14 +22,15 @@ def test_acceleration_parts_matches_acceleration(model):
     n = model.n_sections
     params = Params.soft_arm(n)
     rng = np.random.default_rng(n)
+    array = jax.jit(model.acceleration)  # each compiled once: 23 s for the five models, 37 s op by op
+    scalar = jax.jit(lambda *x: jnp.stack(model.acceleration_parts(params, *(list(v) for v in x))))
     for straight in (False, True):
         q, qd, tau = random_state(rng, n)
         if straight:
             q = q.at[n:].set(0.0)
-        a = model.acceleration(params, q, qd, tau)
-        parts = model.acceleration_parts(params, list(q), list(qd), list(tau))
+        a = array(params, q, qd, tau)
         np.testing.assert_allclose(
-            np.stack(parts), np.asarray(a), rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(a)))
+            np.asarray(scalar(q, qd, tau)), np.asarray(a), rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(a)))
         )
 
 

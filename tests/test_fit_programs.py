@@ -239,16 +239,16 @@ def test_damped_rate_is_the_linearised_dynamics_eigenvalue():
     heavy = PARAMS.replace(damping=[0.5, 0.3, 0.2, 0.05])
     q = jnp.concatenate([PARAMS.rest_length * 1.02, jnp.array([0.5, -0.3])])
     hold = sum(MODEL.potential_forces(heavy, q))
+    mode_and_rate = jax.jit(fastest_mode_and_rate, static_argnums=0)
+    jacobian = jax.jit(
+        jax.jacfwd(lambda y, p: jnp.concatenate([y[4:], MODEL.acceleration(p, y[:4], y[4:], hold)]))
+    )
     for params in (PARAMS.replace(damping=0.0), heavy):
-
-        def rhs(y, params=params):
-            return jnp.concatenate([y[4:], MODEL.acceleration(params, y[:4], y[4:], hold)])
-
-        A = jax.jacfwd(rhs)(jnp.concatenate([q, jnp.zeros(4)]))
+        A = jacobian(jnp.concatenate([q, jnp.zeros(4)]), params)
         expected = np.max(np.abs(np.linalg.eigvals(np.asarray(A))))
-        omega, rate = fastest_mode_and_rate(MODEL, params, q)
+        omega, rate = mode_and_rate(MODEL, params, q)
         np.testing.assert_allclose(float(rate), expected, rtol=1e-8)
-    undamped = fastest_mode_and_rate(MODEL, PARAMS.replace(damping=0.0), q)
+    undamped = mode_and_rate(MODEL, PARAMS.replace(damping=0.0), q)
     np.testing.assert_allclose(float(undamped[1]), float(undamped[0]), rtol=1e-8)
     assert float(rate) > 10 * float(omega)  # the heavy damping dominates
 

@@ -100,24 +100,21 @@ def test_acceleration_gradient_matches_finite_differences(layout, n):
 
 def test_reverse_mode_matches_forward_mode():
     """`jax.jacrev` and `jax.jacfwd` of qdd agree to rounding under `jax.vmap` over states:
-    w.r.t. [q, qd] in the array layout, w.r.t. kb in the scalar program (one compile each,
-    to keep the test short)."""
-    model = jaxsoft.PCC(3)
-    states = [random_state(seed) for seed in (3, 4)]
-    params = states[0][0]
-    y = jnp.stack([jnp.concatenate([s[1], s[2]]) for s in states])
-    tau = jnp.stack([s[3] for s in states])
-    for layout, accel in layouts(model).items():
+    w.r.t. [q, qd] in the array layout at N = 3, w.r.t. kb in the scalar program at N = 2
+    (one compile each, to keep the test short; see above for N = 2)."""
+    for layout, n, argnum in (("array", 3, 1), ("scalar program", 2, 0)):
+        accel = layouts(jaxsoft.PCC(n))[layout]
+        states = [random_state(seed, n) for seed in (3, 4)]
+        params = states[0][0]
+        y = jnp.stack([jnp.concatenate([s[1], s[2]]) for s in states])
+        tau = jnp.stack([s[3] for s in states])
 
-        def f(kb, y_, tau_, accel=accel):
-            return accel(params.replace(kb=kb), y_[:6], y_[6:], tau_)
+        def f(kb, y_, tau_, accel=accel, params=params, n=n):
+            return accel(params.replace(kb=kb), y_[: 2 * n], y_[2 * n :], tau_)
 
-        for argnum in (1,) if layout == "array" else (0,):
-            rev = jax.jit(jax.vmap(jax.jacrev(f, argnum), in_axes=(None, 0, 0)))(params.kb, y, tau)
-            fwd = jax.jit(jax.vmap(jax.jacfwd(f, argnum), in_axes=(None, 0, 0)))(params.kb, y, tau)
-            assert rel(rev, fwd) <= 1e-12, (
-                f"{layout}, argument {argnum}: reverse vs forward {rel(rev, fwd):.2g}"
-            )
+        rev = jax.jit(jax.vmap(jax.jacrev(f, argnum), in_axes=(None, 0, 0)))(params.kb, y, tau)
+        fwd = jax.jit(jax.vmap(jax.jacfwd(f, argnum), in_axes=(None, 0, 0)))(params.kb, y, tau)
+        assert rel(rev, fwd) <= 1e-12, f"{layout}, argument {argnum}: reverse vs forward {rel(rev, fwd):.2g}"
 
 
 def test_node_acceleration_runs_the_node_path():

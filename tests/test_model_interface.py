@@ -112,12 +112,13 @@ def test_damping_and_inputs_enter_the_acceleration_linearly(kind):
     """`M qdd = tau - V qd - G - B - E - D qd`: one more unit of input on joint j, or of damping
     force, moves qdd by a column of M^-1."""
     model = kind(2)
-    M = np.asarray(model.mass_matrix(TWO, Q))
-    base = np.asarray(model.acceleration(TWO, Q, QD, TAU))
-    kick = np.asarray(model.acceleration(TWO, Q, QD, TAU + jnp.asarray([0.0, 0.0, 1.0, 0.0])))
+    acceleration = jax.jit(model.acceleration)  # one compile: op by op, 5x slower
+    M = np.asarray(jax.jit(model.mass_matrix)(TWO, Q))
+    base = np.asarray(acceleration(TWO, Q, QD, TAU))
+    kick = np.asarray(acceleration(TWO, Q, QD, TAU + jnp.asarray([0.0, 0.0, 1.0, 0.0])))
     np.testing.assert_allclose(kick - base, np.linalg.solve(M, [0.0, 0.0, 1.0, 0.0]), rtol=1e-9, atol=1e-12)
     damped = TWO.replace(damping=TWO.damping + jnp.asarray([0.5, 0.0, 0.0, 0.0]))
-    slower = np.asarray(model.acceleration(damped, Q, QD, TAU))
+    slower = np.asarray(acceleration(damped, Q, QD, TAU))
     np.testing.assert_allclose(slower - base, np.linalg.solve(M, [-0.5 * 0.1, 0.0, 0.0, 0.0]), rtol=1e-9,
                                atol=1e-12)  # fmt: skip
 

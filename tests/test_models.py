@@ -1,7 +1,7 @@
 """The dynamics of both models: fast path against the autodiff oracle, derivatives
 against finite differences, JAX transformations, float32, and the power balance.
 
-Protects: `acceleration` (vs `dynamics.acceleration_autodiff`, N = 1, 2, 3, 5),
+Protects: `acceleration` (vs `dynamics.acceleration_autodiff`, N = 1, 3),
 `potential_forces` and `jax.jacfwd(acceleration)` (vs finite differences), jit / vmap
 compatibility (vmap over states and over `Params`; grad: `test_gradients.py`), float32, and the
 Coriolis term through `d/dt (K + P) = qd^T (tau - D qd)`.
@@ -47,7 +47,9 @@ def central_difference(f, x, h):
     return jnp.stack(cols, axis=-1)
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 5])
+# N = 1 has no coupling between sections; N = 3 has every kind of cross-section term (pairs
+# and triples of sections; N = 2 and 5 were dropped for the suite's time: 56 s of 100).
+@pytest.mark.parametrize("n", [1, 3])
 @pytest.mark.parametrize("kind", list(MODELS))
 def test_acceleration_matches_autodiff_oracle(kind, n):
     model = MODELS[kind](n_sections=n)
@@ -188,12 +190,13 @@ def test_float32_node_count_is_below_float32_rounding():
     own rounding (1e-5 relative): checked in float64 for bends up to pi per section."""
     model = jaxsoft.PCC(3)
     n32 = model.node_count(jnp.float32)
-    assert (model.node_count(jnp.float64), n32, jaxsoft.PCC(3, n_nodes=5).node_count(jnp.float32)) == (8, 6, 5)
+    counts = (model.node_count(jnp.float64), n32, jaxsoft.PCC(3, n_nodes=5).node_count(jnp.float32))
+    assert counts == (8, 6, 5)
     fewer = jaxsoft.PCC(3, n_nodes=n32)
     params, q, qd, tau = random_batch("pcc", 3, count=8, seed=21)
     d, kappa = q[:, :3], q[:, 3:]
     q = jnp.concatenate([d, jnp.clip(kappa, -np.pi / d, np.pi / d)], axis=1)
     for f in (lambda m, *x: m.mass_matrix(params, x[0]), lambda m, *x: m.acceleration(params, *x)):
-        exact = jax.vmap(lambda *x: f(model, *x))(q, qd, tau)
-        approx = jax.vmap(lambda *x: f(fewer, *x))(q, qd, tau)
+        exact = jax.jit(jax.vmap(lambda *x, f=f: f(model, *x)))(q, qd, tau)
+        approx = jax.jit(jax.vmap(lambda *x, f=f: f(fewer, *x)))(q, qd, tau)
         assert rel(approx, exact) <= 1e-7

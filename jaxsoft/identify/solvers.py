@@ -209,7 +209,9 @@ def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9
         return log_params, states, state, cost
 
     theta = jax.tree_util.tree_map(jnp.asarray, start)
-    state = opt.init(theta.log_params)
+    # Strongly typed: optax's initial state holds weak-typed scalars that `step` returns
+    # strong, which would trace and compile `step` a second time.
+    state = jax.tree_util.tree_map(lambda leaf: jnp.array(leaf, dtype=leaf.dtype), opt.init(theta.log_params))
     history, best, stalled = [], (np.inf, theta), 0
     converged, message = False, "reached max_iter"
     iteration = 0
