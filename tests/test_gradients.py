@@ -100,9 +100,9 @@ def test_acceleration_gradient_matches_finite_differences(layout, n):
 
 def test_reverse_mode_matches_forward_mode():
     """`jax.jacrev` and `jax.jacfwd` of qdd agree to rounding under `jax.vmap` over states:
-    w.r.t. [q, qd] in the array layout at N = 3, w.r.t. kb in the scalar program at N = 2
-    (one compile each, to keep the test short; see above for N = 2)."""
-    for layout, n, argnum in (("array", 3, 1), ("scalar program", 2, 0)):
+    w.r.t. [q, qd] in the array layout, w.r.t. kb in the scalar program, at N = 2 (see above;
+    one compile each: the array layout's at N = 3 took 30 s of the test's 57)."""
+    for layout, n, argnum in (("array", 2, 1), ("scalar program", 2, 0)):
         accel = layouts(jaxsoft.PCC(n))[layout]
         states = [random_state(seed, n) for seed in (3, 4)]
         params = states[0][0]
