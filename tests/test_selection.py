@@ -19,6 +19,7 @@ from jaxsoft.identify.selection import (
     comparison_row,
     fit_or_select,
     holdout_score,
+    holdout_state,
     parse_candidate,
     parse_candidates,
     select_damping,
@@ -80,6 +81,13 @@ def test_holdout_score_averages_the_held_out_channels_above_the_noise():
     assert holdout_score(fake_result(predictions=[prediction("fit", [0.1])])) is None
     failed = [prediction("holdout", [0.1]), prediction("validation", None)]
     assert holdout_score(fake_result(predictions=failed)) == math.inf
+    at_rest = [prediction("holdout", [None, None])]  # nothing held out moves above the noise
+    assert holdout_score(fake_result(predictions=at_rest)) is None
+    states = [
+        holdout_state(fake_result(predictions=p))
+        for p in (preds, failed, at_rest, [prediction("fit", [0.1])])
+    ]
+    assert states == ["scored", "failed", "below noise", "none"]
 
 
 def test_a_row_counts_the_segment_states_in_aic_and_bic():
@@ -104,6 +112,15 @@ def test_the_lowest_holdout_error_wins_else_the_lowest_bic():
     assert choose([row("a", 0.3, 1.0)]) == ("a", "lowest hold-out NRMSE* 0.3000 (* noise-corrected)")
     chosen, reason = choose([row("a", None, 7.0), row("b", None, 3.0), row("c", None, 5.0)])
     assert chosen == "b" and reason == "no hold-out prediction succeeded: lowest BIC 3"
+    # A log that ends at rest (free decay, sag): its hold-out scores nothing, and the reason says why.
+    at_rest = [
+        row("a", None, 7.0) | {"holdout": "below noise"},
+        row("b", None, 3.0) | {"holdout": "below noise"},
+    ]
+    assert choose(at_rest) == ("b", "the held-out data do not move above the noise: lowest BIC 3")
+    assert choose([row("a", None, 2.0) | {"holdout": "none"}])[1] == "no hold-out data: lowest BIC 2"
+    mixed = [row("a", None, 7.0) | {"holdout": "below noise"}, row("b", None, 3.0)]
+    assert choose(mixed)[1] == "no hold-out prediction succeeded: lowest BIC 3"
 
 
 def test_the_table_marks_the_chosen_candidate():
@@ -113,6 +130,9 @@ def test_the_table_marks_the_chosen_candidate():
     assert lines[0].split() == ["damping", "chi2/dof", "AIC", "BIC", "hold-out", "NRMSE*", "fit", "s"]
     assert lines[1].split()[:3] == ["*", "viscous", "0.100"] and lines[1].split()[-2:] == ["0.2500", "2.0"]
     assert lines[2].startswith("  rayleigh") and lines[2].split()[-2:] == ["failed", "3.0"]
+    rows[1] = comparison_row("rayleigh", fake_result(predictions=[prediction("holdout", [None])]), 3.0)
+    line = selection.Selection({}, rows, "viscous", "", 0.25).table().splitlines()[2]
+    assert line.split()[-3:] == ["below", "noise", "3.0"]
 
 
 # -- select_damping's fits (fit replaced) --

@@ -99,7 +99,11 @@ class Selection:
         lines = [head]
         for row in self.rows:
             mark = "*" if row["damping"] == self.chosen else " "
-            score = "failed" if row["holdout_nrmse"] is None else f"{row['holdout_nrmse']:.4f}"
+            score = (
+                row.get("holdout", "failed")
+                if row["holdout_nrmse"] is None
+                else f"{row['holdout_nrmse']:.4f}"
+            )
             lines.append(
                 f"{mark} {row['damping']:<24}{row['chi2_per_dof']:10.3f}{row['aic']:14.6g}{row['bic']:14.6g}"
                 f"{score:>16}{row['fit_s']:8.1f}"
@@ -121,6 +125,17 @@ def holdout_score(result):
     return float(np.mean(scores)) if scores else None
 
 
+def holdout_state(result):
+    """What `holdout_score` rests on: `"scored"`, `"failed"` (a prediction failed), `"below
+    noise"` (no held-out channel moves above its noise: a log that ends at rest) or `"none"`
+    (no hold-out or validation prediction)."""
+    score = holdout_score(result)
+    if score is None:
+        held = any(entry["kind"] in ("holdout", "validation") for entry in result.metrics["predictions"])
+        return "below noise" if held else "none"
+    return "failed" if math.isinf(score) else "scored"
+
+
 def comparison_row(name, result, seconds):
     """One table row: chi^2/dof, AIC and BIC (`cost + 2k`, `cost + k ln n`, k counting every
     fitted number, segment states included), hold-out NRMSE, fit time."""
@@ -137,12 +152,14 @@ def comparison_row(name, result, seconds):
         "aic": cost + 2 * k,
         "bic": cost + k * math.log(n),
         "holdout_nrmse": None if score is None or not math.isfinite(score) else score,
+        "holdout": holdout_state(result),
         "fit_s": seconds,
     }
 
 
 def choose(rows):
-    """`(label, reason)`: the lowest hold-out NRMSE, else (no hold-out) the lowest BIC."""
+    """`(label, reason)`: the lowest hold-out NRMSE, else the lowest BIC, with why no hold-out
+    scored (every prediction failed, nothing held out moves above the noise, or no hold-out)."""
     scored = [row for row in rows if row["holdout_nrmse"] is not None]
     if scored:
         best = min(scored, key=lambda row: row["holdout_nrmse"])
@@ -152,7 +169,11 @@ def choose(rows):
             "damping"
         ], f"lowest hold-out NRMSE* {best['holdout_nrmse']:.4f}{margin} (* noise-corrected)"
     best = min(rows, key=lambda row: row["bic"])
-    return best["damping"], f"no hold-out prediction succeeded: lowest BIC {best['bic']:.6g}"
+    states = {row.get("holdout", "failed") for row in rows}
+    (state,) = states if len(states) == 1 else ("mixed",)
+    cause = {"below noise": "the held-out data do not move above the noise", "none": "no hold-out data"}
+    why = cause.get(state, "no hold-out prediction succeeded")
+    return best["damping"], f"{why}: lowest BIC {best['bic']:.6g}"
 
 
 def select_damping(
