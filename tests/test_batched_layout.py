@@ -16,13 +16,14 @@ def random_state(rng, n):
     return q, jnp.asarray(rng.normal(0.0, 1.0, 2 * n)), jnp.asarray(rng.normal(0.0, 1.0, 2 * n))
 
 
-@pytest.mark.parametrize("model", [PCC(1), PCC(2), PCC(3), PCC(5), Paper2007(3)], ids=repr)
+# N = 3 has every cross-section term of the scalar program (PCC(5) compiled for 12-20 s).
+@pytest.mark.parametrize("model", [PCC(1), PCC(2), PCC(3), Paper2007(3)], ids=repr)
 def test_acceleration_parts_matches_acceleration(model):
     """Scalar program vs the array program, float64, curved and straight sections."""
     n = model.n_sections
     params = Params.soft_arm(n)
     rng = np.random.default_rng(n)
-    array = jax.jit(model.acceleration)  # each compiled once: 23 s for the five models, 37 s op by op
+    array = jax.jit(model.acceleration)  # each compiled once: faster than op by op
     scalar = jax.jit(lambda *x: jnp.stack(model.acceleration_parts(params, *(list(v) for v in x))))
     for straight in (False, True):
         q, qd, tau = random_state(rng, n)

@@ -34,7 +34,8 @@ def states(rng, n):
     return q, qd, jnp.asarray(rng.normal(size=2 * n))
 
 
-@pytest.mark.parametrize("model", [PCC(3), PCC(2), Paper2007(3)], ids=["pcc3", "pcc2", "paper3"])
+# N = 3 has every cross-section term (PCC(2) was dropped for the suite's time: 19 s cold).
+@pytest.mark.parametrize("model", [PCC(3), Paper2007(3)], ids=["pcc3", "paper3"])
 def test_acceleration_with_every_dissipation_matches_the_lagrangian_oracle(model):
     rng = np.random.default_rng(7)
     oracle, closed, nodes = (jax.jit(f, static_argnums=0) for f in (acceleration_autodiff, type(model).acceleration,
