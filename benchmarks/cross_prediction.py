@@ -151,8 +151,8 @@ def markdown(results):
         names = list(rows[0]["predictions"])  # every predicted log, also while rows are missing
         lines += [f"## `--damping {damping}`, {run['n_sections']} PCC sections", "",
                   f"{run['machine']}, {run['date']}, `{run['command']}` (job `{run['job']}`)", "",
-                  (f"Load average at the start: {run['load_average']}; fit wall times on a shared machine, CPU "
-                  "seconds (all threads) beside them."), ""]  # fmt: skip
+                  (f"Load average at the start: {run['load_average']}; "
+                  "fit wall times, the CPU seconds of all threads beside them."), ""]  # fmt: skip
         lines.append(
             "| fit \\ predict | " + " | ".join(names) + " | kb error | fit s (CPU s) | converged | damping |"
         )
