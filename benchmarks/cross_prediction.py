@@ -138,12 +138,32 @@ def cell(entry, n):
     return out
 
 
+def group_scores(c, n):
+    """`{"d": ..., "kappa": ...}`: the largest noise-corrected NRMSE
+    (`metrics.noise_corrected_ratio`, the error against the noise-free signal) over the moving
+    channels of each group of the stored cell `c`, from its per-channel NRMSE and RMSE / noise
+    (so older runs are scored alike); None where no channel of the group moves."""
+    from jaxsoft.identify.metrics import noise_corrected_ratio
+
+    out = {}
+    for group, channels in (("d", slice(0, n)), ("kappa", slice(n, 2 * n))):
+        pairs = [
+            (e, e / v) for v, e in zip(c["nrmse"][channels], c["rmse_over_noise"][channels]) if v is not None
+        ]
+        out[group] = max(noise_corrected_ratio(*np.array(pairs).T)) if pairs else None
+    return out
+
+
 def markdown(results):
     """The matrices (fit on the row, predict the column) of every damping model run."""
     lines = ["# Cross-prediction over the Cosserat-rod logs", "",
              ("Written by `python benchmarks/cross_prediction.py`; fit on the row (the bundled Cosserat job's "
              "settings), predict the column open loop. Cell: max NRMSE over the moving channels, lengths d / "
-             "curvatures kappa (`-`: no channel of the group moves above 2 noise stds). kb error: kb / (E I) - 1 "
+             "curvatures kappa (`-`: no channel of the group moves above 2 noise stds), noise-corrected: the "
+             "error against the noise-free signal, `sqrt((rmse^2 - sigma^2) / (std^2 - sigma^2))` "
+             "(`nrmse_signal` of `jaxsoft predict`). The plain NRMSE (RMSE / std) of a perfect prediction is "
+             "sigma / std, 0.14-0.5 on these logs' lengths, so it cannot score the model there; the summary "
+             "under each table counts both. kb error: kb / (E I) - 1 "
              f"per section. Targets: NRMSE <= {TARGET_NRMSE}, kb within {TARGET_KB:.0%}, fit <= {TARGET_FIT_S:g} s."),
              ""]  # fmt: skip
     for run in results["runs"].values():
@@ -157,6 +177,7 @@ def markdown(results):
             "| fit \\ predict | " + " | ".join(names) + " | kb error | fit s (CPU s) | converged | damping |"
         )
         lines.append("|---" * (len(names) + 5) + "|")
+        n = run["n_sections"]
         for row in rows:
             cells = []
             for name in names:
@@ -164,21 +185,21 @@ def markdown(results):
                 if c is None or not c["ok"]:
                     cells.append("failed")
                     continue
-                cells.append(" / ".join("-" if c[g] is None else f"{c[g]:.2f}" for g in ("d", "kappa")))
+                score = group_scores(c, n)
+                cells.append(
+                    " / ".join("-" if score[g] is None else f"{score[g]:.2f}" for g in ("d", "kappa"))
+                )
             kb = row["kb_relative_error"]
             kb_text = "n/a" if kb is None else ", ".join(f"{100 * v:+.0f} %" for v in kb)
             lines.append(
                 f"| {row['fit']} | " + " | ".join(cells)
                 + f" | {kb_text} | {row['fit_wall_s']:.0f} ({row['fit_cpu_s']:.0f}) | {'yes' if row['converged'] else 'no'} | {row.get('chosen_damping', damping)} |"
             )  # fmt: skip
-        worst = [
-            c[g]
-            for row in rows
-            for name, c in row["predictions"].items()
-            if name != row["fit"] and c["ok"]
-            for g in ("d", "kappa")
-            if c[g] is not None
+        off_diagonal = [
+            c for row in rows for name, c in row["predictions"].items() if name != row["fit"] and c["ok"]
         ]
+        worst = [v for c in off_diagonal for v in group_scores(c, n).values() if v is not None]
+        plain = [c[g] for c in off_diagonal for g in ("d", "kappa") if c[g] is not None]
         failed = sum(not c["ok"] for row in rows for c in row["predictions"].values())
         kb_worst = max(
             (abs(v) for row in rows for v in (row["kb_relative_error"] or [])), default=float("nan")
@@ -187,7 +208,8 @@ def markdown(results):
             "",
             (
                 f"Off-diagonal cells at or below {TARGET_NRMSE}: {sum(v <= TARGET_NRMSE for v in worst)} of "
-                f"{len(worst)} (worst {max(worst, default=float('nan')):.2f}; {failed} failed predictions); "
+                f"{len(worst)} noise-corrected (worst {max(worst, default=float('nan')):.2f}), "
+                f"{sum(v <= TARGET_NRMSE for v in plain)} of {len(plain)} plain; {failed} failed predictions; "
                 f"largest kb error {100 * kb_worst:.0f} %; slowest fit {max(r['fit_wall_s'] for r in rows):.0f} s."
             ),
             "",

@@ -105,7 +105,12 @@ def noise_corrected_nrmse(measured, simulated, noise_std):
     `var(measured) = var(signal) + sigma^2`, so `sqrt((rmse^2 - sigma^2) / (var - sigma^2))`
     (negative differences clipped to 0). A perfect prediction scores about 0 where `nrmse`
     would score `sigma / std`."""
-    sigma2 = np.asarray(noise_std, float) ** 2
-    error2 = np.maximum(rms(simulated - measured) ** 2 - sigma2, 0.0)
-    signal2 = np.maximum(np.var(measured, axis=0) - sigma2, 1e-300)
-    return np.sqrt(error2 / signal2)
+    sigma = np.asarray(noise_std, float)
+    return noise_corrected_ratio(rms(simulated - measured) / sigma, np.std(measured, axis=0) / sigma)
+
+
+def noise_corrected_ratio(rmse_over_noise, std_over_noise):
+    """`noise_corrected_nrmse` from the RMSE and the channel's std, each over the noise std
+    (arrays of one shape): `sqrt((e^2 - 1) / (s^2 - 1))`, clipped at 0."""
+    error2 = np.maximum(np.asarray(rmse_over_noise, float) ** 2 - 1.0, 0.0)
+    return np.sqrt(error2 / np.maximum(np.asarray(std_over_noise, float) ** 2 - 1.0, 1e-300))
