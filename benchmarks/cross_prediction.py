@@ -1,10 +1,12 @@
 """Cross-prediction over the Cosserat-rod logs: fit each log with the bundled Cosserat job's
 settings, predict every log open loop with the fitted parameters (issue 11's targets).
 
-    python benchmarks/cross_prediction.py [--damping viscous] [--logs LOG...] [--job JOB.toml]
+    python benchmarks/cross_prediction.py [--damping viscous] [--logs LOG...] [--fit LOG...]
+                                          [--job JOB.toml]
 
 Logs (default): `data/cosserat_rod_*.csv` and `data/generated/cosserat_rod_*.csv`
-(`python data/make_cosserat.py`). Each fit runs in a fresh process (cold cache, one CPU
+(`python data/make_cosserat.py`; not its `_pcc6` and `_markers` logs); `--fit`: the rows
+(default: every log). Each fit runs in a fresh process (cold cache, one CPU
 device per core as `jaxsoft identify`); its row predicts every log with
 `jaxsoft.identify.predict.predict` (initial state fitted to the first 0.2 s). A cell is
 the largest NRMSE over the moving channels (std above 2 noise stds) of each group, lengths
@@ -43,9 +45,17 @@ TARGET_NRMSE, TARGET_KB, TARGET_FIT_S = 0.15, 0.05, 60.0
 
 
 def default_logs():
-    """The bundled and the generated Cosserat logs, bundled first."""
-    found = sorted((ROOT / "data").glob("cosserat_rod_*.csv"))
-    return found + sorted((ROOT / "data" / "generated").glob("cosserat_rod_*.csv"))
+    """The bundled and the generated joint-space logs of the rod's 3 sections, bundled first
+    (a generated copy of a bundled log, a `_pcc6` split or a `_markers` log is left out:
+    pass those with `--logs`)."""
+    bundled = sorted((ROOT / "data").glob("cosserat_rod_*.csv"))
+    generated = sorted((ROOT / "data" / "generated").glob("cosserat_rod_*.csv"))
+    names = {path.name for path in bundled}
+    return bundled + [
+        path
+        for path in generated
+        if path.name not in names and "_pcc" not in path.stem and "_markers" not in path.stem
+    ]
 
 
 def log_name(path):
@@ -263,6 +273,7 @@ def main(argv=None):
         "--damping", default="viscous", help="dissipation model ([fit] damping), default viscous"
     )
     parser.add_argument("--logs", nargs="+", help="Cosserat logs (default: bundled and data/generated)")
+    parser.add_argument("--fit", nargs="+", help="the logs to fit, one row each (default: every log)")
     parser.add_argument("--job", default=str(JOB), help="job file whose settings each fit uses")
     parser.add_argument("--out", default=str(RESULTS), help="results folder")
     parser.add_argument(
@@ -288,7 +299,8 @@ def main(argv=None):
         "rows": [],
     }
     with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:
-        for row in pool.map(lambda path: fit_row(path, logs, args), logs):
+        rows = [str(Path(p).resolve()) for p in args.fit] if args.fit else logs
+        for row in pool.map(lambda path: fit_row(path, logs, args), rows):
             run["rows"].append(row)
             save(run, Path(args.out))  # row by row: a run stopped early keeps its finished rows
 
