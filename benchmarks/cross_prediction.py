@@ -122,7 +122,7 @@ def run_row(fit_path, log_paths, job_path, damping):
         "message": result.message,
         "iterations": int(result.iterations),
         "chi2_per_dof": result.metrics.get("chi2_per_dof"),
-        "chosen_damping": "viscous" if selection is None else selection.chosen,
+        "chosen_damping": damping if selection is None else selection.chosen,
         "selection": None
         if selection is None
         else {"reason": selection.reason, "candidates": selection.rows},
