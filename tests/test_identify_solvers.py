@@ -127,6 +127,24 @@ def test_levenberg_marquardt_with_no_iterations_evaluates_the_start_and_times_it
     assert 0.0 < short.seconds <= time.perf_counter() - begin
 
 
+def test_a_parameter_pressed_against_its_bound_is_held_while_the_others_step():
+    """r = (t0 + t1 - 1, 2 t0 - t1 + 3) with t0 >= 0, from (0, 0): the unconstrained minimum
+    (-2/3, 5/3) lies past the bound, the constrained one is (0, 2). Held at its bound, t0
+    leaves t1 the reduced problem's step, so one iteration lands there; a clipped full step
+    would stop at (0, 5/3)."""
+    prob = lm_problem(bounds={"kb": (1.0, np.inf)})  # theta[0] = log kb >= 0
+    start = problem.Variables(jnp.zeros(2), prob.segments.y0)
+
+    def residual(theta, states):
+        r = jnp.stack([theta[0] + theta[1] - 1.0, 2.0 * theta[0] - theta[1] + 3.0])
+        return jnp.broadcast_to(r, (states.shape[0], 2))
+
+    one, _ = solvers.levenberg_marquardt(prob, synthetic_blocks(residual, 2), start, max_iter=1)
+    np.testing.assert_allclose(one.variables.log_params, [0.0, 2.0], atol=1e-2)
+    solution, _ = solvers.levenberg_marquardt(prob, synthetic_blocks(residual, 2), start, max_iter=20)
+    np.testing.assert_allclose(solution.variables.log_params, [0.0, 2.0], atol=1e-6)
+
+
 def test_levenberg_marquardt_refuses_a_start_whose_rollout_fails():
     prob = lm_problem()
     start = problem.Variables(jnp.asarray([1.0, 1.0]), prob.segments.y0)

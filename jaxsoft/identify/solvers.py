@@ -75,6 +75,12 @@ def assemble(problem, blocks, log_params):
     return H, np.concatenate([gt, gy.reshape(-1)]), cost
 
 
+def pressed_against_bounds(theta, gradient, lower, upper):
+    """`(P,)` bool: entries of `theta` at a bound that the descent direction `-gradient`
+    points out of (held for the next step)."""
+    return ((theta <= lower) & (gradient > 0)) | ((theta >= upper) & (gradient < 0))
+
+
 def _failed_start():
     return ValueError(
         "the simulation from the initial estimate fails (non-finite state or a length <= 0): "
@@ -89,7 +95,10 @@ def levenberg_marquardt(
     `blocks(log_params, states) -> NormalEquations` (`gauss_newton.evaluator`).
 
     Marquardt's scaling (`H + lam diag(H)`): lam x10 (to at least `REJECTED_LAMBDA`) on a
-    rejected step (a failed rollout counts as rejected), /10 on an accepted one. Each trial
+    rejected step (a failed rollout counts as rejected), /10 on an accepted one. A parameter
+    at a bound that the gradient presses against is held there for the step (an active
+    set): the others then take the step of the reduced problem, not one distorted by
+    clipping. Each trial
     point is evaluated with its Jacobian (an accepted trial, the usual case, needs no second
     evaluation). `max_step` (scalar or `(P,)`, default none): the largest change of each
     parameter unknown in one trial; a longer step is cut back entry by entry (a box trust
@@ -115,9 +124,13 @@ def levenberg_marquardt(
     iteration = 0
     for iteration in range(1, max_iter + 1):
         diag = np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300))
+        moving = np.concatenate(
+            [~pressed_against_bounds(theta, g[:P], lower, upper), np.ones(g.size - P, bool)]
+        )
         accepted = False
         while lam < 1e12:
-            step = -np.linalg.solve(H + lam * np.diag(diag), g)
+            step = np.zeros_like(g)
+            step[moving] = -np.linalg.solve((H + lam * np.diag(diag))[np.ix_(moving, moving)], g[moving])
             theta_new = np.clip(theta + np.clip(step[:P], -reach, reach), lower, upper)
             y0_new = y0 + step[P:].reshape(y0.shape) if problem.free_states else y0
             trial = blocks(theta_new, y0_new)
