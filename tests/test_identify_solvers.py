@@ -145,6 +145,23 @@ def test_a_parameter_pressed_against_its_bound_is_held_while_the_others_step():
     np.testing.assert_allclose(solution.variables.log_params, [0.0, 2.0], atol=1e-6)
 
 
+def test_levenberg_marquardt_stops_at_once_when_every_unknown_is_held_at_a_bound():
+    prob = lm_problem(bounds={"kb": (1.0, np.inf), "ke": (1.0, np.inf)})  # both logarithms >= 0
+    start = problem.Variables(jnp.zeros(2), prob.segments.y0)
+    blocks, calls = (
+        synthetic_blocks(lambda theta, states: jnp.broadcast_to(theta + 1.0, (states.shape[0], 2)), 2),
+        [],
+    )
+
+    def counted(theta, states):
+        calls.append(theta)
+        return blocks(theta, states)
+
+    solution, _ = solvers.levenberg_marquardt(prob, counted, start, max_iter=20)
+    assert solution.converged and "held at a bound" in solution.message and len(calls) == 1
+    np.testing.assert_allclose(solution.variables.log_params, [0.0, 0.0])
+
+
 def test_levenberg_marquardt_refuses_a_start_whose_rollout_fails():
     prob = lm_problem()
     start = problem.Variables(jnp.asarray([1.0, 1.0]), prob.segments.y0)

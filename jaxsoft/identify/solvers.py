@@ -127,6 +127,9 @@ def levenberg_marquardt(
         moving = np.concatenate(
             [~pressed_against_bounds(theta, g[:P], lower, upper), np.ones(g.size - P, bool)]
         )
+        if not moving.any():
+            converged, message = True, "every unknown is held at a bound (a minimum within the bounds)"
+            break
         accepted = False
         while lam < 1e12:
             step = np.zeros_like(g)
