@@ -2,6 +2,7 @@
 any work, implausible logs refused, and SIGINT / SIGTERM stopping each command with one
 line and exit code 130 / 143 (checkpoints intact)."""
 
+import io
 import json
 import os
 import signal
@@ -289,6 +290,30 @@ def test_a_swallowed_interrupt_stops_at_the_next_progress_line():
             _progress.Progress(quiet=True)("the next stage")
     finally:
         _progress.PENDING.clear()
+
+
+def test_a_swallowed_interrupt_stops_a_simulation_at_its_next_chunk():
+    """The rollout's chunk reports are progress lines too, quiet or not: a signal swallowed
+    during the compile (CI saw `simulate` run its 2e6 steps to the end and exit 0) stops
+    the run at the next chunk."""
+    from jaxsoft import cli
+    from jaxsoft.commands import _progress
+    from jaxsoft.commands.simulate import _progress as chunk_report
+
+    stream = io.StringIO()
+    chunk_report(stream, 10.0)(0.5)
+    assert "50.0%" in stream.getvalue()
+    try:
+        cli._raise_for(signal.SIGINT, None)
+    except KeyboardInterrupt:
+        pass  # swallowed
+    try:
+        for quiet in (False, True):
+            with pytest.raises(KeyboardInterrupt):
+                chunk_report(stream, 10.0, quiet)(0.55)
+    finally:
+        _progress.PENDING.clear()
+    assert "55.0%" not in stream.getvalue()
 
 
 def test_a_swallowed_interrupt_prints_no_traceback_but_other_unraisables_do():

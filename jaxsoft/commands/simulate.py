@@ -17,6 +17,7 @@ import tomllib
 from pathlib import Path
 
 from jaxsoft.commands._common import common_arguments
+from jaxsoft.commands._progress import stop_if_signalled
 from jaxsoft.config import (
     MODEL,
     PARAMS,
@@ -255,8 +256,15 @@ def load_config(path):
     }  # fmt: skip
 
 
-def _progress(stream, t1):
+def _progress(stream, t1, quiet=False):
+    """`report(fraction)` after each chunk: a `simulate: 5.0% ...` line (none when `quiet`),
+    first raising a signal that Python swallowed since (`stop_if_signalled`), so an
+    interrupted rollout stops at the next chunk instead of running to the end."""
+
     def report(fraction):
+        stop_if_signalled()
+        if quiet:
+            return
         stream.write(f"\rsimulate: {100 * fraction:5.1f}% (t = {fraction * t1:.4g} of {t1:.4g} s)")
         if fraction >= 1:
             stream.write("\n")
@@ -285,7 +293,7 @@ def run(args) -> int:
 
     n_steps = round(runargs["t1"] / runargs["dt"])
     args.progress(f"simulate: {n_steps} {runargs['solver']} steps of {runargs['dt']:g} s (compiling first)")
-    progress = None if args.quiet else _progress(sys.stderr, runargs["t1"])
+    progress = _progress(sys.stderr, runargs["t1"], args.quiet)
     if plan is None:
         traj = simulate_in_chunks(
             model, params, spec["q0"], spec["qd0"], spec["inputs"], **runargs, progress=progress
