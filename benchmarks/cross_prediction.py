@@ -137,13 +137,18 @@ def run_row(fit_path, log_paths, job_path, damping):
     }
 
 
+def groups(n):
+    """The channel groups of `n` sections: `(name, slice)` for the lengths d and curvatures kappa."""
+    return (("d", slice(0, n)), ("kappa", slice(n, 2 * n)))
+
+
 def cell(entry, n):
     """Largest NRMSE over the moving channels of each group (d: lengths, kappa: curvatures)."""
     out = {"ok": entry["ok"], "rmse_over_noise": entry.get("rmse_over_noise"), "nrmse": entry.get("nrmse")}
     if not entry["ok"]:
         return out | {"d": None, "kappa": None, "failure": entry.get("failure")}
-    for group, channels in (("d", entry["nrmse"][:n]), ("kappa", entry["nrmse"][n:])):
-        scored = [v for v in channels if v is not None]
+    for group, channels in groups(n):
+        scored = [v for v in entry["nrmse"][channels] if v is not None]
         out[group] = max(scored) if scored else None  # None: nothing moves above the noise
     return out
 
@@ -156,7 +161,7 @@ def group_scores(c, n):
     from jaxsoft.identify.metrics import noise_corrected_ratio
 
     out = {}
-    for group, channels in (("d", slice(0, n)), ("kappa", slice(n, 2 * n))):
+    for group, channels in groups(n):
         pairs = [
             (e, e / v) for v, e in zip(c["nrmse"][channels], c["rmse_over_noise"][channels]) if v is not None
         ]

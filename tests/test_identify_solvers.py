@@ -148,10 +148,8 @@ def test_a_parameter_pressed_against_its_bound_is_held_while_the_others_step():
 def test_levenberg_marquardt_stops_at_once_when_every_unknown_is_held_at_a_bound():
     prob = lm_problem(bounds={"kb": (1.0, np.inf), "ke": (1.0, np.inf)})  # both logarithms >= 0
     start = problem.Variables(jnp.zeros(2), prob.segments.y0)
-    blocks, calls = (
-        synthetic_blocks(lambda theta, states: jnp.broadcast_to(theta + 1.0, (states.shape[0], 2)), 2),
-        [],
-    )
+    blocks = synthetic_blocks(lambda theta, states: jnp.broadcast_to(theta + 1.0, (states.shape[0], 2)), 2)
+    calls = []
 
     def counted(theta, states):
         calls.append(theta)
