@@ -343,7 +343,7 @@ def starting_point(problem, logs, init, window_s):
         params = problem.base.replace(**{name: getattr(given, name) for name in problem.free.names})
         start = equation_error.InitialEstimate(params, None, None, None, None, [])
     theta = np.clip(problem.free.pack(start.params), np.asarray(problem.lower), np.asarray(problem.upper))
-    start = dataclasses.replace(start, params=problem.free.unpack(jnp.asarray(theta), problem.base))
+    start = dataclasses.replace(start, params=problem.free.unpack(theta, problem.base))
     return start, list(start.warnings)
 
 

@@ -60,9 +60,10 @@ class NormalEquations:
     gy: jax.Array | None = None
 
     def first(self, n_segments):
-        """The blocks with the per-segment entries cut to the first `n_segments` (padding off)."""
+        """The blocks with the per-segment entries cut to the first `n_segments` (padding off),
+        as numpy arrays (cut on the host: no small program to compile)."""
         cut = {
-            name: getattr(self, name)[:n_segments]
+            name: np.asarray(getattr(self, name))[:n_segments]
             for name in ("r", "Hty", "Hyy", "gy")
             if getattr(self, name) is not None
         }

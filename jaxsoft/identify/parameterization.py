@@ -63,9 +63,13 @@ class FreeSet:
         return np.concatenate(parts)
 
     def unpack(self, theta, base):
-        """`base` with the free fields set to `exp(theta)` (traceable under jit)."""
+        """`base` with the free fields set to `exp(theta)`: traceable under jit; a numpy
+        `theta` is computed on the host (no small program to compile on the fit's path)."""
+        exp = np.exp if isinstance(theta, np.ndarray) else jnp.exp
         shape = {name: field_shape(name, self.n_sections) for name in self.names}
-        return base.replace(**{name: jnp.exp(theta[part]).reshape(shape[name]) for name, part in self.slices().items()})
+        return base.replace(
+            **{name: exp(theta[part]).reshape(shape[name]) for name, part in self.slices().items()}
+        )
 
     def split(self, values):
         """`{name: values[slice]}` of a per-entry array `(size,)` (e.g. standard errors)."""

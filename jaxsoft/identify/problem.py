@@ -71,7 +71,9 @@ class Problem:
     def params(self, theta):
         """The `Params` of `theta` (a `Variables` or its `log_params`)."""
         log_params = theta.log_params if isinstance(theta, Variables) else theta
-        return self.free.unpack(jnp.asarray(log_params), self.base)
+        return self.free.unpack(
+            log_params if isinstance(log_params, jax.Array) else np.asarray(log_params), self.base
+        )
 
     def variables(self, params=None, states=None):
         """`Variables` at `params` (default: `base`) and `states` (default: from the smoothed data)."""
@@ -187,10 +189,12 @@ def robust_weight(s, kind, scale):
 
 
 def prior_residuals(log_params, mean, std):
-    """`(exp(theta) - mean) / std` where a prior is given (finite `std`), else 0."""
-    has = jnp.isfinite(std)
-    value = jnp.exp(log_params)
-    return jnp.where(has, (value - jnp.where(has, mean, 0.0)) / jnp.where(has, std, 1.0), 0.0)
+    """`(exp(theta) - mean) / std` where a prior is given (finite `std`), else 0; numpy in,
+    numpy out (the solvers' host side compiles nothing)."""
+    xp = np if isinstance(log_params, np.ndarray) else jnp
+    has = xp.isfinite(std)
+    value = xp.exp(xp.where(has, log_params, 0.0))  # only where a prior is: a far trial must not overflow
+    return xp.where(has, (value - xp.where(has, mean, 0.0)) / xp.where(has, std, 1.0), 0.0)
 
 
 def as_logs(logs):

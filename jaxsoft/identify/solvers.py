@@ -47,7 +47,8 @@ class Solution:
 def prior_terms(problem, log_params):
     """`(cost, gradient, Gauss-Newton Hessian)` of the prior residuals (numpy)."""
     mean, std = np.asarray(problem.prior_mean), np.asarray(problem.prior_std)
-    r = np.asarray(prior_residuals(jnp.asarray(log_params), mean, std))
+    log_params = np.asarray(log_params, dtype=float)
+    r = prior_residuals(log_params, mean, std)
     has = np.isfinite(std)
     # exp only where a prior is (a trial step far out in log space must not overflow).
     j = np.where(has, np.exp(np.where(has, log_params, 0.0)) / np.where(has, std, 1.0), 0.0)
