@@ -91,19 +91,24 @@ def test_background_compile_serves_every_substep_count():
     free = FreeSet(("kb", "ke"), 2)
     theta = jnp.log(jnp.concatenate([PARAMS.kb, PARAMS.ke]))
     problem = problem_of(seg, free)
-    compiles = backend_compiles("normal_equations")
+    compiles, cost_compiles = backend_compiles("normal_equations"), backend_compiles("data_cost")
     with CompileAhead() as ahead:
         submit_fit_programs(ahead, problem, "fd", theta, seg.y0, [])
         ahead.wait("blocks")
-    assert len(compiles) == 1
+        ahead.wait("cost")
+    assert (len(compiles), len(cost_compiles)) == (1, 1)
     results = [
         gauss_newton.evaluator(problem.with_substeps(n), problem, jnp.asarray, "fd")(theta, seg.y0)
         for n in (1, 2, 4)
     ]
-    assert len(compiles) == 1, "a call after the background compile, or another n_sub, compiled again"
+    costs = [gauss_newton.cost_evaluator(problem.with_substeps(n), problem, jnp.asarray)(theta, seg.y0)
+             for n in (1, 2, 4)]  # fmt: skip
+    assert (len(compiles), len(cost_compiles)) == (1, 1), "a later call, or another n_sub, compiled again"
     # More sub-steps converge: the rollouts differ, but less and less.
     r1, r2, r4 = (np.asarray(r.r) for r in results)
     assert 0 < np.max(np.abs(r4 - r2)) < np.max(np.abs(r2 - r1))
+    # The trial cost (forward rollouts only) is the blocks' cost, for every sub-step count.
+    np.testing.assert_allclose(costs, [float(r.cost) for r in results], rtol=1e-12)
 
 
 class StandIn:
@@ -169,7 +174,7 @@ def test_the_programs_compiled_ahead_are_those_the_fit_calls_later():
     submitted = {}
     recorder = type("Recorder", (), {"submit": lambda self, name, *job: submitted.setdefault(name, job)})()
     submit_fit_programs(recorder, problem, "fd", theta, seg.y0, [log, short])
-    assert list(submitted) == ["blocks", "probe", "open_loop18", "fit_state", "open_loop12"]
+    assert list(submitted) == ["blocks", "cost", "probe", "open_loop18", "fit_state", "open_loop12"]
     called = {}
 
     def spy(name):

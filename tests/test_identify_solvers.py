@@ -285,6 +285,30 @@ def test_a_rejected_step_raises_a_tiny_marquardt_damping_at_once():
     assert len(calls) == 1 + 6  # the start, then trials at 1e-10, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2
 
 
+def test_a_trial_screened_by_its_cost_skips_the_jacobian_of_a_rejected_step():
+    """With `trial_cost`, the six trials of the test above cost five forward evaluations and
+    one Jacobian (of the accepted trial), and the solver takes the same path to the minimum."""
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
+    blocks, calls, costs = synthetic_blocks(rosenbrock, 2), [], []
+
+    def counted(theta, states):
+        calls.append(theta)
+        return blocks(theta, states)
+
+    def cost(theta, states):
+        costs.append(theta)
+        return float(jnp.sum(rosenbrock(jnp.asarray(theta), jnp.asarray(states)) ** 2))
+
+    screened, _ = solvers.levenberg_marquardt(prob, counted, start, max_iter=1, lam=1e-10, trial_cost=cost)
+    assert (len(calls), len(costs)) == (1 + 1, 6)
+    np.testing.assert_array_equal(calls[-1], costs[-1])
+    plain, _ = solvers.levenberg_marquardt(prob, blocks, start, max_iter=100)
+    screened, _ = solvers.levenberg_marquardt(prob, blocks, start, max_iter=100, trial_cost=cost)
+    assert screened.history == plain.history and screened.converged
+    np.testing.assert_array_equal(screened.variables.log_params, plain.variables.log_params)
+
+
 def test_a_fit_in_float32_says_so():
     assert gauss_newton.precision_warnings() == []  # the tests run in float64
     jax.config.update("jax_enable_x64", False)

@@ -52,8 +52,8 @@ class CompileAhead:
 
 def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_s=0.05, initial="fit"):
     """Start compiling, on `ahead`, what a Levenberg-Marquardt fit calls: the Gauss-Newton
-    blocks of `spread` (the problem as `gauss_newton.evaluator` calls it; job `"blocks"`),
-    the probe of `output_error.substeps` (`"probe"`) and the open loops of `logs`
+    blocks of `spread` (the problem as `gauss_newton.evaluator` calls it; job `"blocks"`)
+    and their trial cost (`"cost"`), the probe of `output_error.substeps` (`"probe"`) and the open loops of `logs`
     (`"open_loop"` + log length) and, for `initial="fit"`, the fit of their initial states
     (`"fit_state"`). `log_params` `(P,)` (only its shape and dtype matter) and `states`
     `(S, 4N)` as placed for the later calls."""
@@ -63,6 +63,7 @@ def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_
     on_devices, (log_params,) = dataclasses.replace(spread, n_sub=1), abstract(log_params)
     # The longest compile first; the sub-step count is a runtime value, any one serves.
     ahead.submit("blocks", gauss_newton.normal_equations, on_devices, method, log_params, states, np.int32(1))
+    ahead.submit("cost", gauss_newton.data_cost, on_devices, log_params, states, np.int32(1))
     (params,) = abstract(spread.free.unpack(np.zeros(log_params.shape, log_params.dtype), spread.base))
     ahead.submit(
         "probe", output_error._probe, spread.model, params, *abstract(np.zeros(states.shape[-1] // 2))

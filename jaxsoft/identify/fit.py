@@ -235,9 +235,11 @@ def fit(
             ahead.wait("blocks")
             blocks = gauss_newton.evaluator(problem_, spread, place, jacobian)
             if solver == "lm":
+                ahead.wait("cost")
                 return solvers.levenberg_marquardt(
-                    problem_, blocks, theta, max_iter=max_iter, ftol=ftol, callback=callback
-                )
+                    problem_, blocks, theta, max_iter=max_iter, ftol=ftol, callback=callback,
+                    trial_cost=gauss_newton.cost_evaluator(problem_, spread, place),
+                )  # fmt: skip
             solution = solvers.minimize_optax(
                 problem_, theta, optimizer=optimizer, max_iter=max_iter, ftol=ftol, callback=callback
             )

@@ -131,6 +131,20 @@ def blocks_of(r, jac, P, free_states, robust=None, robust_scale=1.0):
     )
 
 
+@jax.jit
+def data_cost(problem, log_params, states, n_sub):
+    """The data loss `sum rho(r^2)` of `problem` at `(log_params (P,), states (S, 4N))`
+    (inf if a rollout fails), from forward rollouts only: `NormalEquations.cost` for about
+    one Jacobian column's work, to screen a Levenberg-Marquardt trial before its blocks."""
+    seg = problem.segments
+
+    def one(y, tau, q, w):
+        return segment_residuals(problem, log_params, y, tau, q, w, n_sub)
+
+    r = jax.vmap(one)(states, seg.tau, seg.q, seg.weight)
+    return jnp.sum(robust_cost(r**2, problem.robust, problem.robust_scale))
+
+
 def evaluator(problem, spread, place, method):
     """`blocks(log_params, states) -> NormalEquations` (numpy in, device out) of `problem`,
     evaluated on `spread` (the problem with its segments padded and sharded over the
@@ -144,6 +158,18 @@ def evaluator(problem, spread, place, method):
         return out.first(problem.segments.count)
 
     return blocks
+
+
+def cost_evaluator(problem, spread, place):
+    """`cost(log_params, states) -> float`: `data_cost` of `problem` (numpy in), evaluated
+    like `evaluator`'s blocks (padded segments carry no weight)."""
+    n_sub = jnp.int32(problem.n_sub)
+    on_devices = dataclasses.replace(spread, n_sub=1)
+
+    def cost(log_params, states):
+        return float(data_cost(on_devices, jnp.asarray(log_params), place(states), n_sub))
+
+    return cost
 
 
 def damped_gauss_newton(residual, y0, iterations):

@@ -82,6 +82,11 @@ def pressed_against_bounds(theta, gradient, lower, upper):
     return ((theta <= lower) & (gradient > 0)) | ((theta >= upper) & (gradient < 0))
 
 
+def _lowers(cost_new, cost):
+    """Whether a trial's cost is finite and below the current one."""
+    return bool(np.isfinite(cost_new) and cost_new < cost)
+
+
 def _failed_start():
     return ValueError(
         "the simulation from the initial estimate fails (non-finite state or a length <= 0): "
@@ -90,7 +95,17 @@ def _failed_start():
 
 
 def levenberg_marquardt(
-    problem, blocks, start, *, max_iter=40, ftol=1e-7, xtol=1e-7, lam=1e-3, max_step=None, callback=None
+    problem,
+    blocks,
+    start,
+    *,
+    max_iter=40,
+    ftol=1e-7,
+    xtol=1e-7,
+    lam=1e-3,
+    max_step=None,
+    trial_cost=None,
+    callback=None,
 ):
     """Minimise `problem`'s cost from `start` (`Variables`) with the Gauss-Newton blocks
     `blocks(log_params, states) -> NormalEquations` (`gauss_newton.evaluator`).
@@ -99,14 +114,15 @@ def levenberg_marquardt(
     rejected step (a failed rollout counts as rejected), /10 on an accepted one. A parameter
     at a bound that the gradient presses against is held there for the step (an active
     set): the others then take the step of the reduced problem, not one distorted by
-    clipping. Each trial
-    point is evaluated with its Jacobian (an accepted trial, the usual case, needs no second
-    evaluation). `max_step` (scalar or `(P,)`, default none): the largest change of each
-    parameter unknown in one trial; a longer step is cut back entry by entry (a box trust
-    region), so an unknown the data hardly see is not flung across its range by a tiny
-    gradient (`MAX_LOG_STEP` for logarithms). Stops when the relative cost decrease falls
-    below `ftol`, the step below `xtol`, or after `max_iter`; `callback(iteration, cost,
-    lam, step)` after each accepted step.
+    clipping. Each trial point is evaluated with its Jacobian (an accepted trial needs no
+    second evaluation); with `trial_cost(log_params, states) -> float` (the data cost, e.g.
+    `gauss_newton.cost_evaluator`), a trial is screened by its cost first, so a rejected one
+    costs a forward rollout instead of a Jacobian. `max_step` (scalar or `(P,)`, default
+    none): the largest change of each parameter unknown in one trial; a longer step is cut
+    back entry by entry (a box trust region), so an unknown the data hardly see is not
+    flung across its range by a tiny gradient (`MAX_LOG_STEP` for logarithms). Stops when
+    the relative cost decrease falls below `ftol`, the step below `xtol`, or after
+    `max_iter`; `callback(iteration, cost, lam, step)` after each accepted step.
 
     **Returns:** `(Solution, NormalEquations at the solution)`.
     """
@@ -137,11 +153,14 @@ def levenberg_marquardt(
             step[moving] = -np.linalg.solve((H + lam * np.diag(diag))[np.ix_(moving, moving)], g[moving])
             theta_new = np.clip(theta + np.clip(step[:P], -reach, reach), lower, upper)
             y0_new = y0 + step[P:].reshape(y0.shape) if problem.free_states else y0
-            trial = blocks(theta_new, y0_new)
-            H_new, g_new, cost_new = assemble(problem, trial, theta_new)
-            if np.isfinite(cost_new) and cost_new < cost and np.all(np.isfinite(H_new)):
-                accepted = True
-                break
+            if trial_cost is None or _lowers(
+                trial_cost(theta_new, y0_new) + prior_terms(problem, theta_new)[0], cost
+            ):
+                trial = blocks(theta_new, y0_new)
+                H_new, g_new, cost_new = assemble(problem, trial, theta_new)
+                if _lowers(cost_new, cost) and np.all(np.isfinite(H_new)):
+                    accepted = True
+                    break
             lam = max(lam * 10.0, REJECTED_LAMBDA)
         if not accepted:
             converged, message = True, "no step decreases the cost (at a minimum to working precision)"
