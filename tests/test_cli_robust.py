@@ -316,6 +316,28 @@ def test_a_swallowed_interrupt_stops_a_simulation_at_its_next_chunk():
     assert "55.0%" not in stream.getvalue()
 
 
+def test_a_swallowed_interrupt_stops_a_monte_carlo_run_at_its_next_report():
+    """The same for `montecarlo`'s reports (every chunk, and every 2 s of a compiled call),
+    with its progress bar or `--quiet`."""
+    from jaxsoft import cli
+    from jaxsoft.commands import _progress
+    from jaxsoft.commands.montecarlo import chunk_reports
+    from jaxsoft.mc.progress import Progress
+
+    info = Progress(1, 4, 256, 1024, 3.0, 85.0, 9.0, 0.0)
+    chunk_reports(False)(info)
+    try:
+        cli._raise_for(signal.SIGTERM, None)
+    except cli.Terminated:
+        pass  # swallowed
+    try:
+        for talk in (True, False):
+            with pytest.raises(cli.Terminated):
+                chunk_reports(talk)(info)
+    finally:
+        _progress.PENDING.clear()
+
+
 def test_a_swallowed_interrupt_prints_no_traceback_but_other_unraisables_do():
     """Python reports the swallowed exception ("Exception ignored in ...") through
     `sys.unraisablehook`: ours stays silent about a signal kept in PENDING, and passes

@@ -67,6 +67,13 @@ def interrupted(args):
     )
 
 
+def chunk_reports(talk):
+    """The run's progress callback: a `ProgressBar` when `talk`, else (`--quiet`, or not
+    process 0) only `stop_if_signalled`, so a quiet run also stops at its next report on
+    a signal that Python swallowed."""
+    return ProgressBar() if talk else lambda _info: stop_if_signalled()
+
+
 class ProgressBar:
     """One self-overwriting line on stderr: chunks and rollouts done, rollouts/s, ETA and
     elapsed time (updated at least every 2 s, also while a compiled call runs)."""
@@ -174,7 +181,7 @@ def run(args) -> int:
         out=out,
         resume=args.resume,
         overwrite=args.force,
-        progress=ProgressBar() if talk else None,
+        progress=chunk_reports(talk),
         describe=describe,
         **kwargs,
     )
