@@ -11,7 +11,8 @@ import threading
 from importlib import metadata
 from pathlib import Path
 
-from jaxsoft.commands._progress import PENDING, Progress
+from jaxsoft.commands._progress import Progress
+from jaxsoft.interrupts import PENDING, holding
 
 # Subcommand name -> module in jaxsoft.commands defining `register(subparsers)`.
 COMMANDS = ("simulate", "identify", "predict", "montecarlo", "kinematics")
@@ -48,11 +49,13 @@ class Terminated(BaseException):
 
 
 def _raise_for(signum, frame):
-    """The handler of SIGINT and SIGTERM: raise `KeyboardInterrupt` / `Terminated`, and keep
-    it in `PENDING`, so that the next progress line raises it again if it was swallowed."""
+    """The handler of SIGINT and SIGTERM: raise `KeyboardInterrupt` / `Terminated` (later,
+    inside `jaxsoft.interrupts.held()`), and keep it in `PENDING`, so that the next progress
+    line raises it again if it was swallowed."""
     stop = KeyboardInterrupt if signum == signal.SIGINT else Terminated
     PENDING.append(stop)
-    raise stop
+    if not holding():
+        raise stop
 
 
 def _quiet_swallowed_stop(previous_hook):

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxsoft import cli
+from jaxsoft import cli, interrupts
 from jaxsoft.io import Log, write_log
 from jaxsoft.plausibility import PlausibilityError, check_log
 
@@ -289,7 +289,7 @@ def test_a_swallowed_interrupt_stops_at_the_next_progress_line():
         with pytest.raises(cli.Terminated):
             _progress.Progress(quiet=True)("the next stage")
     finally:
-        _progress.PENDING.clear()
+        interrupts.PENDING.clear()
 
 
 def test_a_swallowed_interrupt_stops_a_simulation_at_its_next_chunk():
@@ -297,7 +297,6 @@ def test_a_swallowed_interrupt_stops_a_simulation_at_its_next_chunk():
     during the compile (CI saw `simulate` run its 2e6 steps to the end and exit 0) stops
     the run at the next chunk."""
     from jaxsoft import cli
-    from jaxsoft.commands import _progress
     from jaxsoft.commands.simulate import _progress as chunk_report
 
     stream = io.StringIO()
@@ -312,7 +311,7 @@ def test_a_swallowed_interrupt_stops_a_simulation_at_its_next_chunk():
             with pytest.raises(KeyboardInterrupt):
                 chunk_report(stream, 10.0, quiet)(0.55)
     finally:
-        _progress.PENDING.clear()
+        interrupts.PENDING.clear()
     assert "55.0%" not in stream.getvalue()
 
 
@@ -320,7 +319,6 @@ def test_a_swallowed_interrupt_stops_a_monte_carlo_run_at_its_next_report():
     """The same for `montecarlo`'s reports (every chunk, and every 2 s of a compiled call),
     with its progress bar or `--quiet`."""
     from jaxsoft import cli
-    from jaxsoft.commands import _progress
     from jaxsoft.commands.montecarlo import chunk_reports
     from jaxsoft.mc.progress import Progress
 
@@ -335,7 +333,34 @@ def test_a_swallowed_interrupt_stops_a_monte_carlo_run_at_its_next_report():
             with pytest.raises(cli.Terminated):
                 chunk_reports(talk)(info)
     finally:
-        _progress.PENDING.clear()
+        interrupts.PENDING.clear()
+
+
+def test_a_signal_during_a_checkpoint_write_waits_for_the_file():
+    """CI saw a SIGINT land inside numpy's archive writer: its clean-up raised "Can't close
+    the ZIP file while there is an open writing handle" in the signal's place (exit 2, not
+    130). The write now holds the signal: the file is whole, then the signal is raised."""
+    from jaxsoft.mc import storage
+
+    path = Path(os.environ.get("TMPDIR", "/tmp")) / f"held_{os.getpid()}.npz"
+    real_write = storage.write_atomic
+
+    def signalled_write(*args, **kwargs):
+        cli._raise_for(signal.SIGINT, None)  # kept, not raised, inside the write
+        real_write(*args, **kwargs)
+
+    try:
+        with pytest.MonkeyPatch.context() as patch, pytest.raises(KeyboardInterrupt):
+            patch.setattr(storage, "write_atomic", signalled_write)
+            storage.save_npz(path, {"x": np.arange(3.0)})
+        assert not interrupts.holding()
+        np.testing.assert_array_equal(np.load(path)["x"], np.arange(3.0))
+    finally:
+        interrupts.PENDING.clear()
+        path.unlink(missing_ok=True)
+    with pytest.raises(KeyboardInterrupt):  # outside a write, the handler raises at once
+        cli._raise_for(signal.SIGINT, None)
+    interrupts.PENDING.clear()
 
 
 def test_a_swallowed_interrupt_prints_no_traceback_but_other_unraisables_do():
@@ -344,15 +369,13 @@ def test_a_swallowed_interrupt_prints_no_traceback_but_other_unraisables_do():
     everything else on."""
     import types
 
-    from jaxsoft.commands import _progress
-
     seen = []
     hook = cli._quiet_swallowed_stop(seen.append)
 
     def unraisable(exc):
         return types.SimpleNamespace(exc_value=exc, exc_type=type(exc), exc_traceback=None, object=None)
 
-    _progress.PENDING.append(KeyboardInterrupt)
+    interrupts.PENDING.append(KeyboardInterrupt)
     try:
         hook(unraisable(KeyboardInterrupt()))
         hook(unraisable(cli.Terminated()))
@@ -361,7 +384,7 @@ def test_a_swallowed_interrupt_prints_no_traceback_but_other_unraisables_do():
         hook(other)
         assert seen == [other]
     finally:
-        _progress.PENDING.clear()
+        interrupts.PENDING.clear()
     stray = unraisable(KeyboardInterrupt())
     hook(stray)  # not one of ours: no signal was received
     assert seen[-1] is stray

@@ -5,15 +5,7 @@ from __future__ import annotations
 import sys
 import time
 
-# Signals the command was sent (the exception each raised), kept in case the exception was
-# swallowed where Python cannot propagate it (e.g. inside a garbage-collector callback).
-PENDING = []
-
-
-def stop_if_signalled():
-    """Raise again the exception of a signal received earlier (see `PENDING`)."""
-    if PENDING:
-        raise PENDING[0]()
+from jaxsoft.interrupts import stop_if_signalled
 
 
 class Progress:

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from jaxsoft.commands._common import common_arguments
-from jaxsoft.commands._progress import stop_if_signalled
+from jaxsoft.interrupts import stop_if_signalled
 from jaxsoft.mc.config import SCHEMA
 from jaxsoft.outputs import check_output_folder
 

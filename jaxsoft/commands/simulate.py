@@ -17,7 +17,6 @@ import tomllib
 from pathlib import Path
 
 from jaxsoft.commands._common import common_arguments
-from jaxsoft.commands._progress import stop_if_signalled
 from jaxsoft.config import (
     MODEL,
     PARAMS,
@@ -30,6 +29,7 @@ from jaxsoft.config import (
     signal_variants,
     whole_steps,
 )
+from jaxsoft.interrupts import stop_if_signalled
 from jaxsoft.outputs import check_output_folder
 from jaxsoft.planning import EXPERIMENT, plan_from_table, simulate_plan, write_plan
 from jaxsoft.schema import Choice, ConfigError, Each, Number, Table, Tagged, Text, Vector, check, read_toml

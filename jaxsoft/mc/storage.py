@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxsoft.interrupts import held
 from jaxsoft.io import write_atomic
 
 FORMAT = 2
@@ -33,9 +34,11 @@ def trajectory_path(out, chunk):
 
 
 def save_npz(path, arrays):
-    buffer = io.BytesIO()
-    np.savez(buffer, **arrays)
-    write_atomic(path, buffer.getvalue(), force=True)
+    """`np.savez` of `arrays` to `path`, atomically, a signal held until it is written."""
+    with held():
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        write_atomic(path, buffer.getvalue(), force=True)
 
 
 def save_state(path, fingerprint, arrays):
