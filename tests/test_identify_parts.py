@@ -20,7 +20,7 @@ from jaxsoft.identify.segments import make_segments, spread_over_devices
 from jaxsoft.identify.smoothing import estimate_noise, smoothed_states
 from jaxsoft.integrate import NONFINITE, Status
 from jaxsoft.io import Log
-from jaxsoft.models.analysis import fastest_mode_and_rate, natural_frequencies_and_rate
+from jaxsoft.models.analysis import fastest_mode_and_rate
 
 TWO = Params(mass=[0.4, 0.3], kb=[2.0, 3.0], ke=[600.0, 500.0], rest_length=[0.35, 0.3],
              damping=[1.0, 2.0, 0.05, 0.07])  # fmt: skip
@@ -360,30 +360,12 @@ def test_substeps_take_the_larger_of_the_accuracy_and_the_stability_counts():
     assert output_error.substeps(PCC(1), slow, [log])[0] == 1  # at least one
 
 
-def test_a_mode_faster_than_the_samples_resolve_needs_only_a_stable_substep():
-    """An axial mode above the Nyquist rate pi / dt (314 rad/s at 100 Hz) shows in the log
-    only aliased: the accuracy count follows the modes below it, while the damped rate's
-    stability count holds for all (11 sub-steps, not the 43 of `omega_max h <= 0.5`).
-    Sampled ten times finer, the axial mode is resolved and sets the accuracy count."""
-    stiff = ONE.replace(ke=6e5)  # bending about 61 rad/s, axial about 2.1e3 rad/s
-    modes = jax.jit(jax.vmap(natural_frequencies_and_rate, (None, None, 0)), static_argnums=0)
-    for dt, axial_resolved in ((0.01, False), (0.001, True)):
-        log = smooth_log(101, dt)
-        probes = jnp.asarray(log.q[np.linspace(0, 100, 8).astype(int)])  # the 8 states it looks at
-        omegas, rates = (np.asarray(x) for x in modes(PCC(1), stiff, probes))  # (8, 2) ascending, (8,)
-        n_sub, omega_max = output_error.substeps(PCC(1), stiff, [log])
-        assert omega_max == np.max(omegas) and (omega_max < np.pi / dt) == axial_resolved
-        accuracy = np.max(omegas if axial_resolved else omegas[:, 0]) * dt / 0.5
-        assert n_sub == max(math.ceil(accuracy), math.ceil(np.max(rates) * dt / 2.0))
-        assert (n_sub == math.ceil(omega_max * dt / 0.5)) == axial_resolved
-
-
 def test_substeps_refuse_a_count_above_the_cap_and_a_non_finite_mode():
     log = smooth_log(101, 0.01)
     with pytest.raises(
         ValueError, match=r"needs \d+ RK4 sub-steps per sample of 0.01 s, above the cap of 2000"
     ):
-        output_error.substeps(PCC(1), ONE.replace(ke=6e11), [log])
+        output_error.substeps(PCC(1), ONE.replace(ke=6e9), [log])
     q = log.q.copy()
     q[0] = np.nan  # one probed state without a finite mode: refused, not skipped
     with pytest.raises(ValueError, match="the model's fastest mode is not finite at the logged states"):

@@ -185,9 +185,8 @@ def fit(
       candidates: `jaxsoft.identify.select_damping`).
     - `jacobian` (LM): `"fd"` (vmapped forward differences of the rollout, default) or
       `"jvp"` (`jax.jacfwd` through the rollout, exact; about 7x slower here).
-    - `omega_dt`: RK4 sub-steps are chosen so that `omega h <= omega_dt` for every mode
-      the samples resolve (below the Nyquist rate pi / dt), and the damped rate times h
-      <= 2 for all (`output_error.substeps_at`).
+    - `omega_dt`: RK4 sub-steps are chosen so that `omega_max h <= omega_dt` (and the
+      damped rate times h <= 2, `output_error.substeps`).
     - `max_iter`, `ftol`: stop after `max_iter` iterations (per pass) or when an accepted
       step lowers the cost by less than `ftol` (relative).
     - `callback(iteration, cost, lam, step)`: after each iteration (`lam`, `step` NaN for
