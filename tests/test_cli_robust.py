@@ -278,7 +278,6 @@ def test_interrupting_montecarlo_keeps_the_checkpoint_and_resumes(tmp_path, sig,
 def test_a_swallowed_interrupt_stops_at_the_next_progress_line():
     """Python drops an exception raised inside a garbage-collector callback (the signal can
     land there): the signal is kept, and the next progress line raises it again."""
-    from jaxsoft import cli
     from jaxsoft.commands import _progress
 
     try:
@@ -296,7 +295,6 @@ def test_a_swallowed_interrupt_stops_a_simulation_at_its_next_chunk():
     """The rollout's chunk reports are progress lines too, quiet or not: a signal swallowed
     during the compile (CI saw `simulate` run its 2e6 steps to the end and exit 0) stops
     the run at the next chunk."""
-    from jaxsoft import cli
     from jaxsoft.commands.simulate import _progress as chunk_report
 
     stream = io.StringIO()
@@ -318,7 +316,6 @@ def test_a_swallowed_interrupt_stops_a_simulation_at_its_next_chunk():
 def test_a_swallowed_interrupt_stops_a_monte_carlo_run_at_its_next_report():
     """The same for `montecarlo`'s reports (every chunk, and every 2 s of a compiled call),
     with its progress bar or `--quiet`."""
-    from jaxsoft import cli
     from jaxsoft.commands.montecarlo import chunk_reports
     from jaxsoft.mc.progress import Progress
 
@@ -336,13 +333,13 @@ def test_a_swallowed_interrupt_stops_a_monte_carlo_run_at_its_next_report():
         interrupts.PENDING.clear()
 
 
-def test_a_signal_during_a_checkpoint_write_waits_for_the_file():
+def test_a_signal_during_a_checkpoint_write_waits_for_the_file(tmp_path):
     """CI saw a SIGINT land inside numpy's archive writer: its clean-up raised "Can't close
     the ZIP file while there is an open writing handle" in the signal's place (exit 2, not
     130). The write now holds the signal: the file is whole, then the signal is raised."""
     from jaxsoft.mc import storage
 
-    path = Path(os.environ.get("TMPDIR", "/tmp")) / f"held_{os.getpid()}.npz"
+    path = tmp_path / "state.npz"
     real_write = storage.write_atomic
 
     def signalled_write(*args, **kwargs):
@@ -357,7 +354,6 @@ def test_a_signal_during_a_checkpoint_write_waits_for_the_file():
         np.testing.assert_array_equal(np.load(path)["x"], np.arange(3.0))
     finally:
         interrupts.PENDING.clear()
-        path.unlink(missing_ok=True)
     with pytest.raises(KeyboardInterrupt):  # outside a write, the handler raises at once
         cli._raise_for(signal.SIGINT, None)
     interrupts.PENDING.clear()

@@ -53,9 +53,9 @@ class CompileAhead:
 def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_s=0.05, initial="fit"):
     """Start compiling, on `ahead`, what a Levenberg-Marquardt fit calls: the Gauss-Newton
     blocks of `spread` (the problem as `gauss_newton.evaluator` calls it; job `"blocks"`)
-    and their trial cost (`"cost"`), the probe of `output_error.substeps` (`"probe"`) and the open loops of `logs`
-    (`"open_loop"` + log length) and, for `initial="fit"`, the fit of their initial states
-    (`"fit_state"`). `log_params` `(P,)` (only its shape and dtype matter) and `states`
+    and their trial cost (`"cost"`), the probe of `output_error.substeps` (`"probe"`), the
+    open loops of `logs` (`"open_loop"` + log length) and, for `initial="fit"`, the fit of
+    their initial states (`"fit_state"`). `log_params` `(P,)` (only its shape and dtype matter) and `states`
     `(S, 4N)` as placed for the later calls."""
     # Host values become shapes only, like the host arrays of the later calls; the problem and
     # the states go as they are, since their arrays' placement is part of the cache key.
