@@ -36,6 +36,24 @@ def test_damped_gauss_newton_converges_on_a_nonlinear_residual():
     assert 0.0 < float(jnp.sum(residual(few) ** 2)) < float(jnp.sum(residual(jnp.asarray([1.0, 0.0])) ** 2))
 
 
+def test_damped_gauss_newton_stops_once_the_cost_stalls():
+    """A linear residual is solved by the first step: the second evaluation finds the cost
+    unchanged and the loop stops, where 50 steps were allowed."""
+    A = jnp.asarray([[1.0, 2.0], [3.0, -1.0], [0.5, 0.5]])
+    b = jnp.asarray([1.0, 2.0, -1.0])
+    calls = []
+
+    def residual(y):
+        jax.debug.callback(lambda: calls.append(1))
+        return A @ y - b
+
+    y = jax.jit(lambda y0: gauss_newton.damped_gauss_newton(residual, y0, 50))(jnp.zeros(2))
+    jax.effects_barrier()
+    np.testing.assert_allclose(y, np.linalg.lstsq(A, b, rcond=None)[0], rtol=1e-6)
+    # One call per vmapped evaluation: the start, the solution, the one that finds it stalled.
+    assert 0 < len(calls) <= 3
+
+
 def test_damped_gauss_newton_keeps_the_best_point_when_steps_fail():
     """A residual that is NaN away from the start (a diverged rollout): the start comes back."""
     y0 = jnp.asarray([0.5, -0.25])

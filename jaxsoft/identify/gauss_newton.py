@@ -19,6 +19,9 @@ import numpy as np
 from jaxsoft.identify.problem import robust_cost, robust_weight, segment_residuals
 
 FD_STEP = 1e-6  # forward differences: relative step (theta is log-space, so relative too)
+# `damped_gauss_newton` stops once a step changes the cost by less than this (relative): in
+# float64 a converged fit of a segment's state stalls at about 1e-14 after 3-4 steps.
+STALL_RTOL = 1e-10
 
 
 def check_jacobian(method):
@@ -173,13 +176,18 @@ def cost_evaluator(problem, spread, place):
 
 
 def damped_gauss_newton(residual, y0, iterations):
-    """`iterations` Gauss-Newton steps on `y` `(Y,)` for `residual(y)`, with a tiny
+    """Up to `iterations` Gauss-Newton steps on `y` `(Y,)` for `residual(y)`, with a tiny
     Levenberg damping and forward-difference Jacobians (one vmapped batch of `Y + 1`
     evaluations per step: one copy of the rollout in the program, which compiles about as
-    fast as a plain rollout). **Returns:** the best point seen (lowest `|r|^2`)."""
+    fast as a plain rollout). Stops early once a step changes `|r|^2` by less than
+    `STALL_RTOL` (relative; at least 10 eps of the dtype), or a rollout fails (stepping on
+    from the best point would only repeat the failed step). Not reverse-differentiable (a
+    while loop): hold its inputs with `jax.lax.stop_gradient` under `jax.grad`.
+    **Returns:** the best point seen (lowest `|r|^2`)."""
+    rtol = max(STALL_RTOL, 10.0 * float(jnp.finfo(y0.dtype).eps))
 
-    def step(carry, _):
-        y, best, best_cost = carry
+    def step(carry):
+        y, best, best_cost, previous, evaluations, _ = carry
         r, jac = _value_and_jacobian(residual, y, "fd")
         cost = jnp.sum(r**2)
         better = cost < best_cost  # NaN (a failed rollout) is never better
@@ -187,11 +195,17 @@ def damped_gauss_newton(residual, y0, iterations):
         H = jac.T @ jac
         H = H + 1e-9 * jnp.trace(H) / H.shape[0] * jnp.eye(H.shape[0], dtype=H.dtype)
         y_new = y - jnp.linalg.solve(H, jac.T @ r)
-        return (jnp.where(jnp.all(jnp.isfinite(y_new)), y_new, best), best, best_cost), None
+        stalled = ~jnp.isfinite(cost) | (jnp.abs(previous - cost) <= rtol * cost)
+        y_new = jnp.where(jnp.all(jnp.isfinite(y_new)), y_new, best)
+        return y_new, best, best_cost, cost, evaluations + 1, stalled
 
-    # The last step's point is not evaluated: one more iteration than steps wanted.
-    (_, best, _), _ = jax.lax.scan(step, (y0, y0, jnp.inf), None, length=iterations + 1)
-    return best
+    def going(carry):  # the last step's point is not evaluated: one evaluation more than steps
+        *_, evaluations, stalled = carry
+        return (evaluations <= iterations) & ~stalled
+
+    inf = jnp.asarray(jnp.inf, y0.dtype)
+    start = (y0, y0, inf, inf, jnp.int32(0), jnp.asarray(False))
+    return jax.lax.while_loop(going, step, start)[1]
 
 
 def refit_states(problem, log_params, states, iterations=3):

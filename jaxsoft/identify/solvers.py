@@ -224,7 +224,7 @@ def minimize_optax(problem, start, *, optimizer="lbfgs", max_iter=500, ftol=1e-9
     def states_at(log_params, states):
         if not problem.free_states:
             return states
-        return jax.lax.stop_gradient(refit_states(problem, log_params, states, state_iterations))
+        return refit_states(problem, jax.lax.stop_gradient(log_params), states, state_iterations)
 
     def value(log_params, states):
         return loss(Variables(log_params, states), problem)
