@@ -164,9 +164,10 @@ def signature(args):
 
 
 def test_the_programs_compiled_ahead_are_those_the_fit_calls_later():
-    """`submit_fit_programs` compiles the probe, each log's open loop and the fit of its
-    start for arguments of the shapes and dtypes the later calls give them (here with 3
-    sub-steps and another smoothing window), so these calls find them in JAX's cache."""
+    """`submit_fit_programs` compiles the probe, the open loop (one program for logs of every
+    length) and the fit of a log's start for arguments of the shapes and dtypes the later
+    calls give them (here with 3 sub-steps and another smoothing window), so these calls
+    find them in JAX's cache."""
     log = simulated_log(18, seed=1)  # the log of segments(seed=1): one compile of simulate
     seg, short = segments(seed=1), dataclasses.replace(log, t=log.t[:12], q=log.q[:12], tau=log.tau[:12])
     problem = problem_of(seg, FreeSet(("kb", "ke"), 2))
@@ -174,7 +175,7 @@ def test_the_programs_compiled_ahead_are_those_the_fit_calls_later():
     submitted = {}
     recorder = type("Recorder", (), {"submit": lambda self, name, *job: submitted.setdefault(name, job)})()
     submit_fit_programs(recorder, problem, "fd", theta, seg.y0, [log, short])
-    assert list(submitted) == ["blocks", "cost", "probe", "open_loop18", "fit_state", "open_loop12"]
+    assert list(submitted) == ["blocks", "cost", "probe", "open_loop", "fit_state"]
     called = {}
 
     def spy(name):
@@ -185,16 +186,19 @@ def test_the_programs_compiled_ahead_are_those_the_fit_calls_later():
         return record
 
     params, calls = problem.params(theta), {"probe": (output_error, "_probe"),
-        "open_loop18": (output_error, "open_loop"), "fit_state": (predict, "fit_state")}  # fmt: skip
-    for name, (module, attribute) in calls.items():
+        "open_loop": (output_error, "open_loop_chunk"), "fit_state": (predict, "fit_state")}  # fmt: skip
+    # (a log shorter than the window fits a shorter start: `short`'s fit_state has its own program)
+    cases = [("probe", log), ("open_loop", log), ("fit_state", log), ("open_loop", short)]
+    for name, which in cases:
+        module, attribute = calls[name]
         assert submitted[name][0] is getattr(module, attribute)
         with pytest.MonkeyPatch.context() as patch, pytest.raises(StopIteration):
             patch.setattr(module, attribute, spy(name))
             if name == "probe":
                 output_error.substeps_at(MODEL, params, [log.q[3]], DT)
             else:
-                initial = "rest" if name == "open_loop18" else "fit"
-                predict.predict_one(MODEL, params, log, np.full(4, 0.01), 3, initial, window_s=0.07)
+                initial = "rest" if name == "open_loop" else "fit"
+                predict.predict_one(MODEL, params, which, np.full(4, 0.01), 3, initial, window_s=0.07)
         assert signature(submitted[name][1:]) == signature(called[name]), name
 
 

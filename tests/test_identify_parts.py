@@ -372,13 +372,38 @@ def test_substeps_refuse_a_count_above_the_cap_and_a_non_finite_mode():
         output_error.substeps(PCC(1), ONE, [Log(log.t, q, log.tau, None, {}, "a")])
 
 
-def test_open_loop_compiles_once_per_log_length_whatever_the_substeps():
-    """A stiffer estimate asks for more sub-steps: that must not cost a new compile."""
-    log = smooth_log(41, 0.01)
-    args = output_error.open_loop_arguments(log, 1)
-    before = output_error.open_loop._cache_size()
-    runs = [output_error.open_loop(PCC(1), ONE, *args[:3], np.int32(n)) for n in (1, 2, 5)]
-    assert output_error.open_loop._cache_size() == before + 1
-    assert all(int(status.code) == 0 for _, status in runs) and runs[0][0].shape == (41, 2)
+def test_open_loop_compiles_once_whatever_the_log_length_and_substeps():
+    """A stiffer estimate asks for more sub-steps, and a prediction may be of a log of any
+    length: neither may cost a new compile (the open loop runs in pieces of one program)."""
+    logs = [smooth_log(41, 0.01), smooth_log(2 * output_error.OPEN_LOOP_CHUNK + 31, 0.01)]
+    before = output_error.open_loop_chunk._cache_size()
+    runs = [
+        output_error.open_loop(PCC(1), ONE, *output_error.open_loop_arguments(log, 1)[:3], np.int32(n))
+        for log in logs
+        for n in (1, 2, 5)
+    ]
+    assert output_error.open_loop_chunk._cache_size() == before + 1
+    assert all(int(status.code) == 0 for _, status in runs)
+    assert runs[0][0].shape == (41, 2) and runs[3][0].shape == (logs[1].t.size, 2)
     errors = [float(np.max(np.abs(run[0] - runs[2][0]))) for run in runs[:2]]
     assert errors[0] > errors[1] > 0.0  # each count is used, and more sub-steps converge
+
+
+def test_open_loop_in_pieces_is_the_rollout_in_one_piece():
+    """Across the pieces' joins the state and the inputs' times carry on: the same samples as
+    one rollout of the whole log, to rounding; a failure reports its step and time in the
+    whole log, and every sample after it is NaN."""
+    log = smooth_log(2 * output_error.OPEN_LOOP_CHUNK + 31, 0.01)
+    y0, tau, dt, _ = output_error.open_loop_arguments(log, 1)
+    whole = jax.jit(output_error.simulated_joints, static_argnums=(0, 6))
+    expected, _ = whole(PCC(1), ONE, y0, tau, dt, np.int32(3), False)
+    q, status = output_error.open_loop(PCC(1), ONE, y0, tau, dt, np.int32(3))
+    assert int(status.code) == 0 and int(status.step) == -1
+    np.testing.assert_allclose(q, expected, rtol=1e-12, atol=1e-14)
+    stiff = tau.at[150:].set(1e9)  # a huge force from sample 150 on (in the second piece)
+    _, expected = whole(PCC(1), ONE, y0, stiff, dt, np.int32(3), False)
+    q, status = output_error.open_loop(PCC(1), ONE, y0, stiff, dt, np.int32(3))
+    assert int(status.code) == int(expected.code) != 0 and int(status.step) == int(expected.step) > 100
+    assert float(status.time) == pytest.approx(float(expected.time), rel=1e-12)
+    bad = int(status.step) + 1
+    assert np.all(np.isfinite(q[:bad])) and np.all(np.isnan(q[bad + 1 :]))

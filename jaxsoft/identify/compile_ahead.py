@@ -54,9 +54,10 @@ def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_
     """Start compiling, on `ahead`, what a Levenberg-Marquardt fit calls: the Gauss-Newton
     blocks of `spread` (the problem as `gauss_newton.evaluator` calls it; job `"blocks"`)
     and their trial cost (`"cost"`), the probe of `output_error.substeps` (`"probe"`), the
-    open loops of `logs` (`"open_loop"` + log length) and, for `initial="fit"`, the fit of
-    their initial states (`"fit_state"`). `log_params` `(P,)` (only its shape and dtype matter) and `states`
-    `(S, 4N)` as placed for the later calls."""
+    open loop of `logs` (`"open_loop"`: one program serves logs of every length) and, for
+    `initial="fit"`, the fit of their initial states (`"fit_state"`, one program too).
+    `log_params` `(P,)` (only its shape and dtype matter) and `states` `(S, 4N)` as placed
+    for the later calls."""
     # Host values become shapes only, like the host arrays of the later calls; the problem and
     # the states go as they are, since their arrays' placement is part of the cache key.
     abstract = functools.partial(jax.eval_shape, lambda *x: x)
@@ -68,9 +69,11 @@ def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_
     ahead.submit(
         "probe", output_error._probe, spread.model, params, *abstract(np.zeros(states.shape[-1] // 2))
     )
-    for log in logs:
-        arguments = abstract(*output_error.open_loop_arguments(log, 1, window_s))
-        ahead.submit(f"open_loop{log.t.shape[0]}", output_error.open_loop, spread.model, params, *arguments)
-        if initial == "fit":
-            arguments = abstract(*predict.fit_state_arguments(log, np.ones(log.q.shape[1]), 1))
-            ahead.submit("fit_state", predict.fit_state, spread.model, params, *arguments)
+    if not logs:
+        return
+    y0, tau, dt, n_sub = output_error.open_loop_arguments(logs[0], 1, window_s)
+    arguments = abstract(y0, *output_error.open_loop_pieces(tau, dt, n_sub)[0])
+    ahead.submit("open_loop", output_error.open_loop_chunk, spread.model, params, *arguments)
+    if initial == "fit":
+        arguments = abstract(*predict.fit_state_arguments(logs[0], np.ones(logs[0].q.shape[1]), 1))
+        ahead.submit("fit_state", predict.fit_state, spread.model, params, *arguments)

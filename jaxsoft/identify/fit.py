@@ -415,8 +415,8 @@ def predict(model, params, predictions, n_sub, initial, window_s, ahead):
     `jaxsoft.identify.predict`): their metrics and `Trace`s."""
     entries, traces = [], []
     ahead.wait("fit_state")
+    ahead.wait("open_loop")
     for kind, log, sigma in predictions:
-        ahead.wait(f"open_loop{log.t.shape[0]}")
         prediction = predict_one(model, params, log, sigma, n_sub, initial, kind, window_s)
         traces.append(prediction.trace)
         entries.append(prediction.entry)

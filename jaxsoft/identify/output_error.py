@@ -18,13 +18,15 @@ import numpy as np
 
 from jaxsoft.identify.segments import make_segments
 from jaxsoft.inputs import SampledInputs
-from jaxsoft.integrate import OK, rollout
+from jaxsoft.integrate import OK, Status, rollout
 from jaxsoft.models.analysis import fastest_mode_and_rate
 
 # RK4 is stable for |lambda h| below about 2.8 (2.785 on the negative real axis).
 STABLE_RATE_H = 2.0
 # No fit asks for more RK4 sub-steps per sample than this: beyond it, a clear error.
 MAX_SUBSTEPS = 2000
+# Open loops run in pieces of this many sample intervals: one compiled program for any length.
+OPEN_LOOP_CHUNK = 100
 
 
 def simulated_joints(model, params, y0, tau, dt, n_sub, batched=True, scan_stages=True):
@@ -87,7 +89,46 @@ def open_loop_arguments(log, n_sub, window_s=0.05):
     return seg.y0[0], seg.tau[0], seg.dt, np.int32(n_sub)
 
 
-@functools.partial(jax.jit, static_argnums=0)
 def open_loop(model, params, y0, tau, dt, n_sub):
-    """`simulated_joints` of one state (array layout), compiled once per log length."""
-    return simulated_joints(model, params, y0, tau, dt, n_sub, batched=False)
+    """`simulated_joints` of one state `y0` `(4N,)` through a whole log's inputs `tau`
+    `(T, 2N)` (array layout), outside jit: run as pieces of `OPEN_LOOP_CHUNK` sample
+    intervals of one compiled program (`open_loop_chunk`), so that logs of every length
+    share it. The same rollout as in one piece, to the rounding of the input times.
+
+    **Returns:** `(q (T, 2N), Status)`, numpy; after a failure, q is NaN and the status is
+    the first failure's."""
+    y, pieces, statuses = jnp.asarray(y0), [], []
+    for arguments in open_loop_pieces(tau, dt, n_sub):
+        q, y, status = open_loop_chunk(model, params, y, *arguments)
+        pieces.append(q)
+        statuses.append(status)
+    n_joints = 2 * model.n_sections
+    q = np.concatenate([np.asarray(y0)[None, :n_joints]] + [np.asarray(piece) for piece in pieces])
+    statuses = [Status(*(np.asarray(x) for x in status)) for status in statuses]
+    failed = [status for status in statuses if int(status.code) != OK]
+    return q[: np.shape(tau)[0]], failed[0] if failed else statuses[0]
+
+
+def open_loop_pieces(tau, dt, n_sub):
+    """The arguments `(tau_piece (C + 1, 2N), dt, n_sub, step0)` after the state of each
+    `open_loop_chunk` call through `tau` `(T, 2N)` (padded with its last row to whole
+    pieces), `C = OPEN_LOOP_CHUNK`; numpy, typed as the compiled program expects."""
+    tau = np.asarray(tau)
+    count = max(1, -(-(tau.shape[0] - 1) // OPEN_LOOP_CHUNK))
+    padded = np.concatenate([tau, np.repeat(tau[-1:], count * OPEN_LOOP_CHUNK + 1 - tau.shape[0], axis=0)])
+    dt, n_sub = np.asarray(dt, tau.dtype), np.int32(n_sub)
+    starts = range(0, count * OPEN_LOOP_CHUNK, OPEN_LOOP_CHUNK)
+    return [(padded[k : k + OPEN_LOOP_CHUNK + 1], dt, n_sub, np.int32(k)) for k in starts]
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def open_loop_chunk(model, params, y0, tau, dt, n_sub, step0):
+    """One piece of `open_loop`: from `y0` `(4N,)` at sample `step0` (its time `step0 dt`,
+    the status counted from there) through `tau` `(C + 1, 2N)`. **Returns:** `(q (C, 2N)`
+    at the samples after `y0`, the last state `(4N,)`, `Status)`."""
+    start = step0.astype(tau.dtype) * dt
+    ys, status = rollout(
+        model, params, y0, SampledInputs(tau, dt, start), dt=dt, n_saves=tau.shape[0] - 1, n_sub=n_sub,
+        step0=step0, scan_stages=True,
+    )  # fmt: skip
+    return ys[1:, : 2 * model.n_sections], ys[-1], status
