@@ -175,7 +175,7 @@ def test_the_programs_compiled_ahead_are_those_the_fit_calls_later():
     submitted = {}
     recorder = type("Recorder", (), {"submit": lambda self, name, *job: submitted.setdefault(name, job)})()
     submit_fit_programs(recorder, problem, "fd", theta, seg.y0, [log, short])
-    assert list(submitted) == ["blocks", "cost", "probe", "open_loop", "fit_state"]
+    assert list(submitted) == ["probe", "blocks", "cost", "open_loop", "fit_state"]
     called = {}
 
     def spy(name):

@@ -62,13 +62,14 @@ def submit_fit_programs(ahead, spread, method, log_params, states, logs, window_
     # the states go as they are, since their arrays' placement is part of the cache key.
     abstract = functools.partial(jax.eval_shape, lambda *x: x)
     on_devices, (log_params,) = dataclasses.replace(spread, n_sub=1), abstract(log_params)
-    # The longest compile first; the sub-step count is a runtime value, any one serves.
-    ahead.submit("blocks", gauss_newton.normal_equations, on_devices, method, log_params, states, np.int32(1))
-    ahead.submit("cost", gauss_newton.data_cost, on_devices, log_params, states, np.int32(1))
+    # In the order the fit needs them: the probe (short) right after the initializer, then the
+    # blocks (the longest), then the trial cost; the sub-step count is a runtime value.
     (params,) = abstract(spread.free.unpack(np.zeros(log_params.shape, log_params.dtype), spread.base))
     ahead.submit(
         "probe", output_error._probe, spread.model, params, *abstract(np.zeros(states.shape[-1] // 2))
     )
+    ahead.submit("blocks", gauss_newton.normal_equations, on_devices, method, log_params, states, np.int32(1))
+    ahead.submit("cost", gauss_newton.data_cost, on_devices, log_params, states, np.int32(1))
     if not logs:
         return
     y0, tau, dt, n_sub = output_error.open_loop_arguments(logs[0], 1, window_s)
