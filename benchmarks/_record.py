@@ -1,4 +1,5 @@
-"""What every benchmark's JSON result carries (name, command, date, machine) and how it is written."""
+"""What every benchmark's JSON result carries (name, command, date, machine) and how it is
+written; `in_turn` times cases interleaved (the machine's speed drifts within minutes)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import json
 import os
 import platform
 import sys
+import time
 from pathlib import Path
 
 
@@ -36,3 +38,17 @@ def write(path, record):
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(record, indent=2) + "\n")
     print(f"wrote {path}")
+
+
+def in_turn(calls, repeats):
+    """Wall seconds of each of `calls` (`{key: function}`), called in turn `repeats` times
+    (after one untimed call each, the compile): `{key: [seconds, ...]}`."""
+    for call in calls.values():
+        call()
+    times = {key: [] for key in calls}
+    for _ in range(repeats):
+        for key, call in calls.items():
+            begin = time.perf_counter()
+            call()
+            times[key].append(time.perf_counter() - begin)
+    return times

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import time
 from pathlib import Path
 
 import _record
@@ -82,12 +81,7 @@ def main(argv=None):
             calls[case, name] = make(piece)
             calls[case, name]()  # compile
         compiled[case] = programs[case]._cache_size() - before
-    times = {key: [] for key in calls}
-    for _ in range(args.repeats):
-        for key, call in calls.items():
-            begin = time.perf_counter()
-            call()
-            times[key].append(time.perf_counter() - begin)
+    times = _record.in_turn(calls, args.repeats)
     rows = [
         {"case": case, "log": name, "median_s": float(np.median(t)), "min_s": float(np.min(t)),
          "programs_for_3_lengths": compiled[case]}

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import time
 from pathlib import Path
 
 from jaxsoft.xla_flags import use_one_cpu_device_per_core
@@ -62,14 +61,7 @@ def main(argv=None):
         "data_cost (screening)": lambda: cost(theta, states),
         "normal_equations (fd blocks)": lambda: float(blocks(theta, states).cost),
     }
-    times = {name: [] for name in calls}
-    for call in calls.values():
-        call()  # compile
-    for _ in range(args.repeats):
-        for name, call in calls.items():
-            begin = time.perf_counter()
-            call()
-            times[name].append(time.perf_counter() - begin)
+    times = _record.in_turn(calls, args.repeats)
     rows = [
         {"case": name, "median_s": float(np.median(t)), "min_s": float(np.min(t))}
         for name, t in times.items()
