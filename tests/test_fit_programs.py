@@ -103,6 +103,16 @@ def test_background_compile_serves_every_substep_count():
     ]
     costs = [gauss_newton.cost_evaluator(problem.with_substeps(n), problem, jnp.asarray)(theta, seg.y0)
              for n in (1, 2, 4)]  # fmt: skip
+    # A count that follows the point (`fit.substep_counter`): each point gets its own, same program.
+    shifted = theta + 0.1
+    follow = lambda log_params: 4 if log_params[0] > theta[0] else 2
+    following = gauss_newton.evaluator(problem, problem, jnp.asarray, "fd", follow)
+    following_cost = gauss_newton.cost_evaluator(problem, problem, jnp.asarray, follow)
+    at_theta, at_shifted = following(theta, seg.y0), following(shifted, seg.y0)
+    fixed4 = gauss_newton.evaluator(problem.with_substeps(4), problem, jnp.asarray, "fd")(shifted, seg.y0)
+    np.testing.assert_array_equal(np.asarray(at_theta.r), np.asarray(results[1].r))
+    np.testing.assert_array_equal(np.asarray(at_shifted.r), np.asarray(fixed4.r))
+    assert following_cost(theta, seg.y0) == costs[1]
     assert (len(compiles), len(cost_compiles)) == (1, 1), "a later call, or another n_sub, compiled again"
     # More sub-steps converge: the rollouts differ, but less and less.
     r1, r2, r4 = (np.asarray(r.r) for r in results)

@@ -264,6 +264,86 @@ class _Stub:
         return stub
 
 
+def test_substep_counter_counts_each_point_once_and_admits_a_bounded_growth(monkeypatch):
+    """`count` is `output_error.substeps` at the point, asked once per point; a trial is
+    admitted while it needs at most `MAX_SUBSTEP_GROWTH` (4) times the pass's starting count
+    (`problem.n_sub`), and not where the count cannot be had (above the cap, no finite
+    mode); `admissible.refused` tells `refine` that a trial was refused."""
+    from jaxsoft.identify import output_error
+    from jaxsoft.identify.fit import MAX_SUBSTEP_GROWTH, substep_counter
+
+    asked = []
+
+    def substeps(model, params, logs, omega_dt):
+        asked.append(float(params[0]))
+        if params[0] > 100:
+            raise ValueError("needs 4000 RK4 sub-steps per sample, above the cap")
+        return int(params[0]), 1.0
+
+    monkeypatch.setattr(output_error, "substeps", substeps)
+    count, admissible = substep_counter(_Stub().with_substeps(3), [], 0.5)
+    assert MAX_SUBSTEP_GROWTH == 4
+    assert count(np.array([3.0])) == 3 and count(np.array([3.0])) == 3 and asked == [3.0]
+    assert admissible(np.array([3.0]), np.array([12.0])) and not admissible.refused
+    assert not admissible(np.array([12.0]), np.array([13.0]))  # from the pass's start, not the point's
+    assert admissible.refused
+    assert not admissible(np.array([3.0]), np.array([101.0]))
+    assert asked == [3.0, 12.0, 13.0, 101.0]
+
+
+def test_a_pass_that_refused_trials_for_their_count_is_followed_by_one_from_its_estimate(monkeypatch):
+    """A refused trial (it needed more than the pass's limit, 4 times its start) starts another
+    pass from the estimate once the estimate's count is within a factor 2 of the limit; the
+    estimate's count raises the next limit, and the last pass says the limit may have held
+    it. A refusal far from the estimate (a wild trial) is only a rejected step."""
+    from types import SimpleNamespace
+
+    from jaxsoft.identify import output_error
+    from jaxsoft.identify.fit import refine
+
+    monkeypatch.setattr(output_error, "substeps", lambda model, point, *a: (int(point), 1.0))
+
+    def run(growth):
+        seen = []
+
+        def solve(problem, theta):
+            seen.append(problem.n_sub)
+            estimate = growth * theta
+            return SimpleNamespace(variables=estimate, history=[1.0], iterations=1), "normal", estimate, True
+
+        return refine(_Stub(), 2, [], solve, 0.5), seen
+
+    refined, seen = run(3)  # 2 -> 6, over half the limit of 8
+    assert seen == [2, 6, 18] and refined.problem.n_sub == 54 and refined.iterations == 3
+    assert refined.warnings[0] == (
+        "pass 1 refused trial steps that need more than 8 RK4 sub-steps per sample (4 times its start): "
+        "refitting from its estimate"
+    )
+    assert "in the last of 3 passes: the estimate may sit where that limit held it" in refined.warnings[-1]
+    refined, seen = run(1)  # the estimate stays at 2 of a limit of 8
+    assert seen == [2] and refined.warnings == []
+
+
+def test_a_solve_that_evaluates_each_point_with_its_own_count_needs_one_pass(monkeypatch):
+    """Levenberg-Marquardt with `substep_counter` reports the count it used at the estimate:
+    a stiffer estimate then needs no second pass, and the result carries that count."""
+    from types import SimpleNamespace
+
+    from jaxsoft.identify import output_error
+    from jaxsoft.identify.fit import refine
+
+    monkeypatch.setattr(output_error, "substeps", lambda model, point, *a: (max(2, int(point)), 1.0))
+    seen, said = [], []
+
+    def solve(problem, theta):
+        seen.append(problem.n_sub)
+        return SimpleNamespace(variables=7, history=[1.0], iterations=5), "normal", 7, False
+
+    refined = refine(_Stub(), 1, [], solve, 0.5, said.append)
+    assert seen == [2] and refined.problem.n_sub == 7 and refined.warnings == []
+    assert said[-1] == "the estimate is evaluated with 7 RK4 sub-steps per sample"
+
+
 @pytest.mark.parametrize(
     "needed, passes, warning",
     [
@@ -289,7 +369,7 @@ def test_refine_refits_with_more_substeps_at_most_three_times(monkeypatch, neede
     def solve(problem, theta):
         seen.append(problem.n_sub)
         solution = SimpleNamespace(variables=theta + 1, history=[float(theta)], iterations=2)
-        return solution, f"normal {len(seen)}"
+        return solution, f"normal {len(seen)}", problem.n_sub, False
 
     refined = refine(_Stub(), 0, [], solve, 0.5)
     assert seen == passes and refined.problem.n_sub == passes[-1]

@@ -20,7 +20,7 @@ from jaxsoft.identify.segments import make_segments, spread_over_devices
 from jaxsoft.identify.smoothing import estimate_noise, smoothed_states
 from jaxsoft.integrate import NONFINITE, Status
 from jaxsoft.io import Log
-from jaxsoft.models.analysis import fastest_mode_and_rate
+from jaxsoft.models.analysis import natural_frequencies_and_rate
 
 TWO = Params(mass=[0.4, 0.3], kb=[2.0, 3.0], ke=[600.0, 500.0], rest_length=[0.35, 0.3],
              damping=[1.0, 2.0, 0.05, 0.07])  # fmt: skip
@@ -345,19 +345,45 @@ def test_logs_are_taken_one_or_many_and_an_empty_list_is_refused():
 ONE = Params(mass=[0.4], kb=2.0, ke=600.0, rest_length=0.35, damping=[1.0, 0.05])
 
 
+def _modes(params, dt):
+    """`(omegas (8, 2), rates (8,))` at the 8 states `substeps` probes of
+    `smooth_log(101, dt)`, and that log."""
+    log = smooth_log(101, dt)
+    probes = jnp.asarray(log.q[np.linspace(0, 100, 8).astype(int)])
+    modes = jax.jit(jax.vmap(natural_frequencies_and_rate, (None, None, 0)), static_argnums=0)
+    return [np.asarray(x) for x in modes(PCC(1), params, probes)], log
+
+
 def test_substeps_take_the_larger_of_the_accuracy_and_the_stability_counts():
-    log = smooth_log(101, 0.01)
-    probes = jnp.asarray(log.q[np.linspace(0, 100, 8).astype(int)])  # the 8 states it looks at
-    modes = jax.jit(jax.vmap(fastest_mode_and_rate, (None, None, 0)), static_argnums=0)
-    omega, rate = (float(jnp.max(x)) for x in modes(PCC(1), ONE, probes))
+    (omegas, rates), log = _modes(ONE, 0.01)
+    omega, rate = float(np.max(omegas)), float(np.max(rates))
     n_sub, omega_max = output_error.substeps(PCC(1), ONE, [log])
     assert omega_max == omega and n_sub == max(math.ceil(omega * 0.01 / 0.5), math.ceil(rate * 0.01 / 2.0))
     assert output_error.substeps(PCC(1), ONE, [log], omega_dt=0.05)[0] == math.ceil(omega * 0.01 / 0.05)
     heavy = ONE.replace(damping=[1.0, 50.0])  # the curvature joint's damped rate rules
-    heavy_rate = float(jnp.max(modes(PCC(1), heavy, probes)[1]))
+    heavy_rate = float(np.max(_modes(heavy, 0.01)[0][1]))
     assert output_error.substeps(PCC(1), heavy, [log])[0] == math.ceil(heavy_rate * 0.01 / 2.0) > n_sub
     slow = ONE.replace(ke=1e-3, kb=1e-4, damping=1e-4)
     assert output_error.substeps(PCC(1), slow, [log])[0] == 1  # at least one
+
+
+def test_a_mode_faster_than_the_samples_resolve_needs_only_a_stable_substep():
+    """An axial mode above the Nyquist rate pi / dt (314 rad/s at 100 Hz) shows in the log
+    only aliased: the accuracy count follows the modes below it, while the damped rate's
+    stability count holds for all (11 sub-steps, not the 43 of `omega_max h <= 0.5`).
+    Sampled ten times finer, the axial mode is resolved and sets the accuracy count; with
+    Kelvin-Voigt loss times (fitted through the fastest modes) every mode counts too."""
+    stiff = ONE.replace(ke=6e5)  # bending about 61 rad/s, axial about 2.1e3 rad/s
+    for dt, axial_resolved in ((0.01, False), (0.001, True)):
+        (omegas, rates), log = _modes(stiff, dt)
+        n_sub, omega_max = output_error.substeps(PCC(1), stiff, [log])
+        assert omega_max == np.max(omegas) and (omega_max < np.pi / dt) == axial_resolved
+        accuracy = np.max(omegas if axial_resolved else omegas[:, 0]) * dt / 0.5
+        assert n_sub == max(math.ceil(accuracy), math.ceil(np.max(rates) * dt / 2.0))
+        assert (n_sub == math.ceil(omega_max * dt / 0.5)) == axial_resolved
+    material = stiff.replace(loss_time=[1e-6, 1e-6])
+    (omegas, _), log = _modes(material, 0.01)
+    assert output_error.substeps(PCC(1), material, [log])[0] == math.ceil(np.max(omegas) * 0.01 / 0.5) > 11
 
 
 def test_substeps_refuse_a_count_above_the_cap_and_a_non_finite_mode():
@@ -365,7 +391,7 @@ def test_substeps_refuse_a_count_above_the_cap_and_a_non_finite_mode():
     with pytest.raises(
         ValueError, match=r"needs \d+ RK4 sub-steps per sample of 0.01 s, above the cap of 2000"
     ):
-        output_error.substeps(PCC(1), ONE.replace(ke=6e9), [log])
+        output_error.substeps(PCC(1), ONE.replace(ke=6e11), [log])
     q = log.q.copy()
     q[0] = np.nan  # one probed state without a finite mode: refused, not skipped
     with pytest.raises(ValueError, match="the model's fastest mode is not finite at the logged states"):

@@ -327,6 +327,29 @@ def test_a_trial_screened_by_its_cost_skips_the_jacobian_of_a_rejected_step():
     np.testing.assert_array_equal(screened.variables.log_params, plain.variables.log_params)
 
 
+def test_a_trial_the_fit_does_not_admit_is_rejected_unevaluated():
+    """`admissible(point, trial)` False: the trial costs no evaluation and raises lambda, as
+    a failed rollout does; the shorter steps still reach the Rosenbrock minimum."""
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
+    blocks, calls, asked = synthetic_blocks(rosenbrock, 2), [], []
+
+    def counted(theta, states):
+        calls.append(np.asarray(theta))
+        return blocks(theta, states)
+
+    def short(theta, trial):  # trials at most 0.3 from the current point
+        asked.append(float(np.max(np.abs(trial - theta))))
+        return asked[-1] <= 0.3
+
+    solution, _ = solvers.levenberg_marquardt(prob, counted, start, max_iter=200, admissible=short)
+    np.testing.assert_allclose(solution.variables.log_params, [1.0, 1.0], atol=1e-6)
+    assert solution.converged and any(a > 0.3 for a in asked)  # some trials were refused
+    assert len(calls) == 1 + sum(a <= 0.3 for a in asked)  # the start, then the admitted trials only
+    moves = np.abs(np.diff(np.asarray(calls), axis=0)).max(axis=1)
+    assert np.all(moves <= 0.3 * 2 + 1e-12)  # never a jump: each trial left an evaluated point
+
+
 def test_a_fit_in_float32_says_so():
     assert gauss_newton.precision_warnings() == []  # the tests run in float64
     jax.config.update("jax_enable_x64", False)

@@ -144,7 +144,7 @@ SCHEMA = Table(
                                   low=0, high=1, open_high=True),
                 "open_loop": Flag("also predict each fitted log open loop"),
                 "window_s": Number("Savitzky-Golay smoothing window", "s", low=0, open_low=True),
-                "omega_dt": Number("RK4 sub-step: omega_max h <= omega_dt", low=0, open_low=True),
+                "omega_dt": Number("RK4 sub-step: omega h <= omega_dt for the modes below the Nyquist rate pi/dt", low=0, open_low=True),
                 "max_iter": Number("iterations at most per pass (LM iterations or optax steps)", low=1, integer=True),
                 "ftol": Number("stop when the relative cost decrease is below this", low=0, open_low=True),
                 "jacobian": Choice("Jacobian of the rollout (--jacobian)", choices=("fd", "jvp")),

@@ -34,6 +34,9 @@ from jaxsoft.plausibility import check_log
 SOLVERS = ("lm", "optax")
 CHI2_WARNING = 4.0  # chi^2/dof above this: the residuals are far above the noise level
 MAX_PASSES = 3  # fits with more sub-steps when the fitted arm is stiffer than the start
+# A Levenberg-Marquardt trial that needs more than this many times the RK4 sub-steps its
+# pass started with is rejected unevaluated: a smaller step is tried (`substep_counter`).
+MAX_SUBSTEP_GROWTH = 4
 
 
 @dataclasses.dataclass
@@ -185,8 +188,10 @@ def fit(
       candidates: `jaxsoft.identify.select_damping`).
     - `jacobian` (LM): `"fd"` (vmapped forward differences of the rollout, default) or
       `"jvp"` (`jax.jacfwd` through the rollout, exact; about 7x slower here).
-    - `omega_dt`: RK4 sub-steps are chosen so that `omega_max h <= omega_dt` (and the
-      damped rate times h <= 2, `output_error.substeps`).
+    - `omega_dt`: RK4 sub-steps are chosen so that `omega h <= omega_dt` for every mode
+      the samples resolve (below the Nyquist rate pi / dt; all, with Kelvin-Voigt loss
+      times), and the damped rate times h <= 2 for all (`output_error.substeps_at`);
+      Levenberg-Marquardt evaluates each point with the count it needs (`substep_counter`).
     - `max_iter`, `ftol`: stop after `max_iter` iterations (per pass) or when an accepted
       step lowers the cost by less than `ftol` (relative).
     - `callback(iteration, cost, lam, step)`: after each iteration (`lam`, `step` NaN for
@@ -233,17 +238,21 @@ def fit(
 
         def solve(problem_, theta):
             ahead.wait("blocks")
-            blocks = gauss_newton.evaluator(problem_, spread, place, jacobian)
             if solver == "lm":
+                count, admissible = substep_counter(problem_, logs, omega_dt)
                 ahead.wait("cost")
-                return solvers.levenberg_marquardt(
-                    problem_, blocks, theta, max_iter=max_iter, ftol=ftol, callback=callback,
-                    trial_cost=gauss_newton.cost_evaluator(problem_, spread, place),
+                solution, normal = solvers.levenberg_marquardt(
+                    problem_, gauss_newton.evaluator(problem_, spread, place, jacobian, count), theta,
+                    max_iter=max_iter, ftol=ftol, callback=callback, admissible=admissible,
+                    trial_cost=gauss_newton.cost_evaluator(problem_, spread, place, count),
                 )  # fmt: skip
+                return solution, normal, count(solution.variables.log_params), admissible.refused
+            blocks = gauss_newton.evaluator(problem_, spread, place, jacobian)
             solution = solvers.minimize_optax(
                 problem_, theta, optimizer=optimizer, max_iter=max_iter, ftol=ftol, callback=callback
             )
-            return solution, blocks(solution.variables.log_params, solution.variables.states)
+            normal = blocks(solution.variables.log_params, solution.variables.states)
+            return solution, normal, problem_.n_sub, False
 
         say(
             f"output error ({solver}): {problem.segments.count} segments of {problem.segments.length} samples"
@@ -349,25 +358,78 @@ def starting_point(problem, logs, init, window_s):
     return start, list(start.warnings)
 
 
+def substep_counter(problem, logs, omega_dt):
+    """`(count, admissible)` for Levenberg-Marquardt: `count(log_params)`, the RK4 sub-steps
+    per sample the point needs (`output_error.substeps`, remembered per point), so that each
+    point is evaluated with its own count (a Kelvin-Voigt rate or a stiffness that grows
+    during the fit raises it: no trial leaves RK4's stable region); `admissible(log_params,
+    trial)`, whether the trial needs at most `MAX_SUBSTEP_GROWTH` times `problem.n_sub`, the
+    pass's starting count: a parameter the data do not determine (the loss times of a
+    static sag) cannot wander where every rollout costs ever more sub-steps, and a wild trial
+    of a light, heavily damped joint (a hundred times the count) is not evaluated."""
+    known = {}
+
+    def count(log_params):
+        key = np.asarray(log_params, float).tobytes()
+        if key not in known:
+            params = problem.params(np.asarray(log_params, float))
+            known[key] = output_error.substeps(problem.model, params, logs, omega_dt)[0]
+        return known[key]
+
+    def admissible(log_params, trial):
+        try:
+            within = count(trial) <= MAX_SUBSTEP_GROWTH * problem.n_sub
+        except ValueError:  # above the cap, or no finite mode: a step too far
+            within = False
+        admissible.refused |= not within
+        return within
+
+    admissible.refused = False  # whether a trial was refused: `refine` then passes again
+    return count, admissible
+
+
 def refine(problem, theta, logs, solve, omega_dt, say=lambda message: None):
-    """Output error in up to `MAX_PASSES` passes: each with the sub-steps the current
-    estimate needs (`output_error.substeps`), again if the fitted arm needs more.
-    `solve(problem, theta) -> (Solution, NormalEquations)`. **Returns:** a `Refinement`."""
+    """Output error in up to `MAX_PASSES` passes: each starts with the sub-steps the
+    current estimate needs (`output_error.substeps`), and passes again when the estimate
+    needs more than the solve used at it, or the solve refused a trial for its count while
+    the estimate's count came within a factor 2 of the limit.
+    `solve(problem, theta) -> (Solution, NormalEquations, n_sub used at the solution,
+    refused)` (Levenberg-Marquardt evaluates each point with the count it needs, up to
+    `MAX_SUBSTEP_GROWTH` times the pass's start, `substep_counter`). **Returns:** a
+    `Refinement`."""
     history, iterations, warnings = [], 0, []
     for attempt in range(1, MAX_PASSES + 1):
         n_sub, omega = output_error.substeps(problem.model, problem.params(theta), logs, omega_dt)
         problem = problem.with_substeps(n_sub)
         say(f"pass {attempt}: {n_sub} RK4 sub-step(s) per sample (fastest mode {omega:.3g} rad/s)")
-        solution, normal = solve(problem, theta)
+        solution, normal, used, refused = solve(problem, theta)
+        problem = problem.with_substeps(used)
         theta = solution.variables
         history += solution.history
         iterations += solution.iterations
         needed, omega = output_error.substeps(problem.model, problem.params(theta), logs, omega_dt)
-        if needed <= n_sub:
+        if used != n_sub:
+            say(f"the estimate is evaluated with {used} RK4 sub-steps per sample")
+        # A refusal matters once the estimate's count nears the pass's limit: a wild trial far
+        # from it (a light joint's damping flung up) was only a rejected step.
+        refused = refused and 2 * used > MAX_SUBSTEP_GROWTH * n_sub
+        if needed <= used and not refused:
             break
-        if attempt == MAX_PASSES:
+        last = attempt == MAX_PASSES
+        if refused:
+            limit = MAX_SUBSTEP_GROWTH * n_sub
             warnings.append(
-                f"the fitted arm needs {needed} RK4 sub-steps per sample, more than the {n_sub} of the last "
+                f"pass {attempt} refused trial steps that need more than {limit} RK4 sub-steps per sample "
+                + (
+                    f"in the last of {MAX_PASSES} passes: the estimate may sit where that limit held it (give "
+                    "bounds on ke and the dissipation)"
+                    if last
+                    else f"({MAX_SUBSTEP_GROWTH} times its start): refitting from its estimate"
+                )
+            )
+        elif last:
+            warnings.append(
+                f"the fitted arm needs {needed} RK4 sub-steps per sample, more than the {used} of the last "
                 f"of {MAX_PASSES} passes: not refitted again, so the estimate may carry integration error "
                 "(give bounds on ke or a smaller omega_dt)"
             )

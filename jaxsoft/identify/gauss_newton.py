@@ -148,31 +148,38 @@ def data_cost(problem, log_params, states, n_sub):
     return jnp.sum(robust_cost(r**2, problem.robust, problem.robust_scale))
 
 
-def evaluator(problem, spread, place, method):
+def evaluator(problem, spread, place, method, substeps=None):
     """`blocks(log_params, states) -> NormalEquations` (numpy in, device out) of `problem`,
     evaluated on `spread` (the problem with its segments padded and sharded over the
-    devices, `segments.spread_over_devices`) with `problem.n_sub` sub-steps."""
+    devices, `segments.spread_over_devices`) with `substeps(log_params)` RK4 sub-steps per
+    sample (default: `problem.n_sub`; a runtime value, so every count shares one program)."""
     check_jacobian(method)
-    n_sub = jnp.int32(problem.n_sub)
+    count = _counter(problem, substeps)
     on_devices = dataclasses.replace(spread, n_sub=1)  # the count is a runtime argument
 
     def blocks(log_params, states):
+        n_sub = jnp.int32(count(log_params))
         out = normal_equations(on_devices, method, jnp.asarray(log_params), place(states), n_sub)
         return out.first(problem.segments.count)
 
     return blocks
 
 
-def cost_evaluator(problem, spread, place):
+def cost_evaluator(problem, spread, place, substeps=None):
     """`cost(log_params, states) -> float`: `data_cost` of `problem` (numpy in), evaluated
     like `evaluator`'s blocks (padded segments carry no weight)."""
-    n_sub = jnp.int32(problem.n_sub)
+    count = _counter(problem, substeps)
     on_devices = dataclasses.replace(spread, n_sub=1)
 
     def cost(log_params, states):
+        n_sub = jnp.int32(count(log_params))
         return float(data_cost(on_devices, jnp.asarray(log_params), place(states), n_sub))
 
     return cost
+
+
+def _counter(problem, substeps):
+    return (lambda log_params: problem.n_sub) if substeps is None else substeps
 
 
 def damped_gauss_newton(residual, y0, iterations):

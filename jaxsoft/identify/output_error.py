@@ -19,7 +19,7 @@ import numpy as np
 from jaxsoft.identify.segments import make_segments
 from jaxsoft.inputs import SampledInputs
 from jaxsoft.integrate import OK, Status, rollout
-from jaxsoft.models.analysis import fastest_mode_and_rate
+from jaxsoft.models.analysis import natural_frequencies_and_rate
 
 # RK4 is stable for |lambda h| below about 2.8 (2.785 on the negative real axis).
 STABLE_RATE_H = 2.0
@@ -59,17 +59,26 @@ def substeps(model, params, logs, omega_dt=0.5, n_probe=8):
 
 
 def substeps_at(model, params, states, dt, omega_dt=0.5):
-    """RK4 sub-steps per sample interval of `dt` s so that `omega_max h <= omega_dt`
-    (accuracy) and `rate_max h <= STABLE_RATE_H` (stability of heavily damped joints), with
-    `omega_max`, `rate_max` from `jaxsoft.models.analysis.fastest_mode_and_rate` at the
-    joint vectors `states` (each `(2N,)`). Returns `(n_sub, omega_max)`; raises
-    `ValueError` above `MAX_SUBSTEPS`."""
+    """RK4 sub-steps per sample interval of `dt` s: `omega h <= omega_dt` for each natural
+    frequency `omega` that samples every `dt` s resolve (up to the Nyquist rate `pi / dt`:
+    a faster mode shows in them only aliased, so integrating it accurately fits nothing;
+    the stiff axial modes of a soft arm are such), or for every mode when `params` have
+    Kelvin-Voigt loss times (they act most on the fastest modes, and are fitted through
+    them: on the Cosserat decay log a rayleigh+material fit ends at chi^2/dof 1.154 with
+    the aliased modes integrated loosely, 1.144 with all resolved, 2026-12-21); and for
+    every mode stability, `rate_max h <= STABLE_RATE_H`; the frequencies and `rate_max` from
+    `jaxsoft.models.analysis.natural_frequencies_and_rate` at the joint vectors `states`
+    (each `(2N,)`). Returns `(n_sub, omega_max)`, `omega_max` the fastest mode resolved or
+    not; raises `ValueError` above `MAX_SUBSTEPS`."""
     probes = [_probe(model, params, jnp.asarray(q)) for q in states]
-    # np.max, not Python's max: a NaN mode (a singular mass matrix) must not be skipped.
-    omega, rate = (float(np.max(np.asarray(x))) for x in zip(*probes))
-    if not (np.isfinite(omega) and np.isfinite(rate)):
+    omegas, rates = (np.asarray(x) for x in zip(*probes))
+    # Checked first: a NaN mode (a singular mass matrix) must not drop out of the comparisons.
+    if not (np.all(np.isfinite(omegas)) and np.all(np.isfinite(rates))):
         raise ValueError("the model's fastest mode is not finite at the logged states: check the parameters")
-    n_sub = max(1, math.ceil(omega * dt / omega_dt), math.ceil(rate * dt / STABLE_RATE_H))
+    omega, rate = float(np.max(omegas)), float(np.max(rates))
+    seen = np.inf if np.any(np.asarray(params.loss_time) > 0) else np.pi / dt
+    resolved = float(np.max(omegas, initial=0.0, where=omegas <= seen))
+    n_sub = max(1, math.ceil(resolved * dt / omega_dt), math.ceil(rate * dt / STABLE_RATE_H))
     if n_sub > MAX_SUBSTEPS:
         raise ValueError(
             f"the arm's stiffest mode ({omega:.3g} rad/s, damped rate {rate:.3g} 1/s at the current "
@@ -80,7 +89,7 @@ def substeps_at(model, params, states, dt, omega_dt=0.5):
     return n_sub, omega
 
 
-_probe = jax.jit(fastest_mode_and_rate, static_argnums=0)  # one compile per model and dtype
+_probe = jax.jit(natural_frequencies_and_rate, static_argnums=0)  # one compile per model and dtype
 
 
 def open_loop_arguments(log, n_sub, window_s=0.05):

@@ -105,6 +105,7 @@ def levenberg_marquardt(
     lam=1e-3,
     max_step=None,
     trial_cost=None,
+    admissible=None,
     callback=None,
 ):
     """Minimise `problem`'s cost from `start` (`Variables`) with the Gauss-Newton blocks
@@ -120,7 +121,10 @@ def levenberg_marquardt(
     costs a forward rollout instead of a Jacobian. `max_step` (scalar or `(P,)`, default
     none): the largest change of each parameter unknown in one trial; a longer step is cut
     back entry by entry (a box trust region), so an unknown the data hardly see is not
-    flung across its range by a tiny gradient (`MAX_LOG_STEP` for logarithms). Stops when
+    flung across its range by a tiny gradient (`MAX_LOG_STEP` for logarithms).
+    `admissible(log_params, trial_log_params) -> bool` (default: all are): a trial it
+    refuses is rejected unevaluated, as a failed rollout is (`fit`: one that needs more than
+    `MAX_SUBSTEP_GROWTH` times the RK4 sub-steps the pass started with). Stops when
     the relative cost decrease falls below `ftol`, the step below `xtol`, or after
     `max_iter`; `callback(iteration, cost, lam, step)` after each accepted step.
 
@@ -153,8 +157,10 @@ def levenberg_marquardt(
             step[moving] = -np.linalg.solve((H + lam * np.diag(diag))[np.ix_(moving, moving)], g[moving])
             theta_new = np.clip(theta + np.clip(step[:P], -reach, reach), lower, upper)
             y0_new = y0 + step[P:].reshape(y0.shape) if problem.free_states else y0
-            if trial_cost is None or _lowers(
-                trial_cost(theta_new, y0_new) + prior_terms(problem, theta_new)[0], cost
+            admitted = admissible is None or admissible(theta, theta_new)
+            if admitted and (
+                trial_cost is None
+                or _lowers(trial_cost(theta_new, y0_new) + prior_terms(problem, theta_new)[0], cost)
             ):
                 trial = blocks(theta_new, y0_new)
                 H_new, g_new, cost_new = assemble(problem, trial, theta_new)

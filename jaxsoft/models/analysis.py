@@ -16,25 +16,31 @@ def stiffness_matrix(model, params, q):
 def fastest_mode(model, params, q):
     """Largest natural angular frequency (rad/s) of the arm linearised at `q`
     (from `M^{-1} K`, damping ignored)."""
-    return _natural_frequency(
+    return _natural_frequencies(
         jnp.linalg.solve(model.mass_matrix(params, q), stiffness_matrix(model, params, q))
-    )
+    )[-1]
 
 
-def _natural_frequency(MK):
-    return jnp.sqrt(jnp.max(jnp.abs(jnp.linalg.eigvals(MK))))
+def _natural_frequencies(MK):
+    return jnp.sort(jnp.sqrt(jnp.abs(jnp.linalg.eigvals(MK))))
 
 
-def fastest_mode_and_rate(model, params, q):
-    """`(omega, rate)` at `q`: `fastest_mode`, and the largest |eigenvalue| (1/s) of the
-    dynamics linearised at rest there with damping, `x' = [[0, I], [-M^-1 K, -M^-1 D]] x`.
-    Without damping they are equal; a heavily damped light joint makes `rate` larger,
+def natural_frequencies_and_rate(model, params, q):
+    """`(omegas, rate)` at `q`: the natural angular frequencies (rad/s, `(2N,)`, ascending;
+    `M^{-1} K`, damping ignored), and the largest |eigenvalue| (1/s) of the dynamics
+    linearised at rest there with damping, `x' = [[0, I], [-M^-1 K, -M^-1 D]] x`. Without
+    damping `rate` is the fastest frequency; a heavily damped light joint makes it larger,
     and RK4 is stable only for `rate dt` below about 2.8."""
     n = q.shape[0]
     M = model.mass_matrix(params, q)
     K = stiffness_matrix(model, params, q)
     D = model.damping_matrix(params, q, M).astype(q.dtype)
     MK, MD = jnp.split(jnp.linalg.solve(M, jnp.concatenate([K, D], axis=1)), 2, axis=1)
-    omega = _natural_frequency(MK)
     A = jnp.block([[jnp.zeros((n, n), q.dtype), jnp.eye(n, dtype=q.dtype)], [-MK, -MD]])
-    return omega, jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
+    return _natural_frequencies(MK), jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
+
+
+def fastest_mode_and_rate(model, params, q):
+    """`(omega, rate)` at `q`: `fastest_mode` and the rate of `natural_frequencies_and_rate`."""
+    omegas, rate = natural_frequencies_and_rate(model, params, q)
+    return omegas[-1], rate
