@@ -122,5 +122,19 @@ def main(argv=None) -> int:
             PENDING.clear()
 
 
+def command(argv=None) -> int:
+    """The `jaxsoft` command: `main`, except that a run stopped by a signal leaves at once
+    (`os._exit`), once its message is out. Python's teardown is skipped there because
+    XLA's runtime threads can still be releasing a stopped call's buffers then, and one
+    that needs Python during the teardown aborts the process (exit -6 instead of 130/143).
+    The checkpoints a stopped run keeps are closed files by then."""
+    code = main(argv)
+    if code in INTERRUPT_CODES.values():
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(command())

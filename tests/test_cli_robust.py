@@ -86,6 +86,15 @@ def test_version(capsys):
     assert cli.version()[0].isdigit()
 
 
+@pytest.mark.parametrize("code, leaves", [(0, False), (2, False), (130, True), (143, True)])
+def test_the_command_leaves_at_once_only_when_stopped_by_a_signal(monkeypatch, code, leaves):
+    left = []
+    monkeypatch.setattr(cli, "main", lambda argv=None: code)
+    monkeypatch.setattr(cli.os, "_exit", left.append)
+    assert cli.command([]) == code
+    assert left == ([code] if leaves else [])
+
+
 # Plausibility: a log in mm labelled m, and its cousins.
 
 

@@ -8,6 +8,8 @@ import dataclasses
 import threading
 import time
 
+from jaxsoft.interrupts import held
+
 # Longest silence while a compiled call runs, s.
 HEARTBEAT_S = 2.0
 # How often the thread running a call is checked, s.
@@ -88,8 +90,11 @@ class Meter:
         worker = threading.Thread(target=target, name="jaxsoft-montecarlo-call", daemon=True)
         self.call_rollouts, self.fraction, self.stopping = n_rollouts, 0.0, False
         self.call_start = self.clock()
-        worker.start()
+        started = False
         try:
+            with held():  # a signal raised inside `start` would leave the thread unjoined
+                worker.start()
+                started = True
             while worker.is_alive():
                 worker.join(_POLL_S)
                 now = self.clock()
@@ -99,7 +104,9 @@ class Meter:
             # An interrupt: the call stops at its next window (`advance`); wait for the one
             # running, so that no compiled call outlives the interpreter.
             self.stopping = True
-            worker.join()
+            if started:
+                with held():  # a second signal waits for the join too
+                    worker.join()
             raise
         self.call_start = None
         if "error" in box:
