@@ -268,9 +268,11 @@ def test_substep_counter_counts_each_point_once_and_admits_a_bounded_growth(monk
     """`count` is `output_error.substeps` at the point, asked once per point; a trial is
     admitted while it needs at most `MAX_SUBSTEP_GROWTH` (4) times the pass's starting count
     (`problem.n_sub`), and not where the count cannot be had (above the cap, no finite
-    mode); `admissible.refused` tells `refine` that a trial was refused."""
+    mode); `admissible.refused` tells `refine` that a trial was refused. A refusal from a
+    point that needs more than half the limit ends the solve there (`EndSolve`)."""
     from jaxsoft.identify import output_error
     from jaxsoft.identify.fit import MAX_SUBSTEP_GROWTH, substep_counter
+    from jaxsoft.identify.solvers import EndSolve
 
     asked = []
 
@@ -285,10 +287,13 @@ def test_substep_counter_counts_each_point_once_and_admits_a_bounded_growth(monk
     assert MAX_SUBSTEP_GROWTH == 4
     assert count(np.array([3.0])) == 3 and count(np.array([3.0])) == 3 and asked == [3.0]
     assert admissible(np.array([3.0]), np.array([12.0])) and not admissible.refused
-    assert not admissible(np.array([12.0]), np.array([13.0]))  # from the pass's start, not the point's
+    assert not admissible(np.array([6.0]), np.array([13.0]))  # from the pass's start, not the point's
     assert admissible.refused
     assert not admissible(np.array([3.0]), np.array([101.0]))
-    assert asked == [3.0, 12.0, 13.0, 101.0]
+    with pytest.raises(EndSolve, match="more than 12 RK4 sub-steps per sample, the pass's limit, from an "
+                       "estimate that needs 7 \\(the limit binds there\\)"):  # fmt: skip
+        admissible(np.array([7.0]), np.array([13.0]))
+    assert asked == [3.0, 12.0, 13.0, 6.0, 101.0, 7.0]  # a point's count is asked when a trial is refused
 
 
 def test_a_pass_that_refused_trials_for_their_count_is_followed_by_one_from_its_estimate(monkeypatch):

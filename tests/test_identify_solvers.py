@@ -350,6 +350,31 @@ def test_a_trial_the_fit_does_not_admit_is_rejected_unevaluated():
     assert np.all(moves <= 0.3 * 2 + 1e-12)  # never a jump: each trial left an evaluated point
 
 
+def test_admissible_can_end_the_solve_at_the_current_point():
+    """`admissible` raising `EndSolve`: the solve stops at the last accepted point, not
+    converged, with the exception's message, and evaluates nothing more."""
+    prob = lm_problem()
+    start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
+    blocks, calls, points = synthetic_blocks(rosenbrock, 2), [], []
+
+    def counted(theta, states):
+        calls.append(np.asarray(theta))
+        return blocks(theta, states)
+
+    def ends_on_the_third(theta, trial):
+        points.append(np.asarray(theta))
+        if len(points) == 3:
+            raise solvers.EndSolve("the limit binds here")
+        return True
+
+    solution, _ = solvers.levenberg_marquardt(
+        prob, counted, start, max_iter=200, admissible=ends_on_the_third
+    )
+    assert not solution.converged and solution.message == "the limit binds here"
+    np.testing.assert_array_equal(solution.variables.log_params, points[-1])
+    assert len(calls) == 3  # the start and the two trials admitted
+
+
 def test_a_fit_in_float32_says_so():
     assert gauss_newton.precision_warnings() == []  # the tests run in float64
     jax.config.update("jax_enable_x64", False)

@@ -366,7 +366,11 @@ def substep_counter(problem, logs, omega_dt):
     trial)`, whether the trial needs at most `MAX_SUBSTEP_GROWTH` times `problem.n_sub`, the
     pass's starting count: a parameter the data do not determine (the loss times of a
     static sag) cannot wander where every rollout costs ever more sub-steps, and a wild trial
-    of a light, heavily damped joint (a hundred times the count) is not evaluated."""
+    of a light, heavily damped joint (a hundred times the count) is not evaluated. A trial
+    refused from a point that needs more than half the limit ends the pass there
+    (`solvers.EndSolve`): the limit binds, and `refine` passes again with a higher one,
+    where the solve would only creep along the limit in ever shorter steps (the sag log's
+    rayleigh+material fit: 12 iterations of steps 1e-4 to 1e-5, 2026-12-21)."""
     known = {}
 
     def count(log_params):
@@ -376,12 +380,19 @@ def substep_counter(problem, logs, omega_dt):
             known[key] = output_error.substeps(problem.model, params, logs, omega_dt)[0]
         return known[key]
 
+    limit = MAX_SUBSTEP_GROWTH * problem.n_sub
+
     def admissible(log_params, trial):
         try:
-            within = count(trial) <= MAX_SUBSTEP_GROWTH * problem.n_sub
+            within = count(trial) <= limit
         except ValueError:  # above the cap, or no finite mode: a step too far
             within = False
         admissible.refused |= not within
+        if not within and 2 * count(log_params) > limit:
+            raise solvers.EndSolve(
+                f"a trial step needs more than {limit} RK4 sub-steps per sample, the pass's limit, from an "
+                f"estimate that needs {count(log_params)} (the limit binds there)"
+            )
         return within
 
     admissible.refused = False  # whether a trial was refused: `refine` then passes again

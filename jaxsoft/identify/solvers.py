@@ -30,6 +30,11 @@ MAX_LOG_STEP = 1.0
 REJECTED_LAMBDA = 1e-6
 
 
+class EndSolve(Exception):
+    """Raised by `levenberg_marquardt`'s `admissible` to end the solve at the current
+    point, not converged, with this exception's message as the solution's."""
+
+
 @dataclasses.dataclass
 class Solution:
     """A solver's outcome: `variables` (`Variables`, numpy), `cost`, `history` (cost per
@@ -124,7 +129,8 @@ def levenberg_marquardt(
     flung across its range by a tiny gradient (`MAX_LOG_STEP` for logarithms).
     `admissible(log_params, trial_log_params) -> bool` (default: all are): a trial it
     refuses is rejected unevaluated, as a failed rollout is (`fit`: one that needs more than
-    `MAX_SUBSTEP_GROWTH` times the RK4 sub-steps the pass started with). Stops when
+    `MAX_SUBSTEP_GROWTH` times the RK4 sub-steps the pass started with); it may raise
+    `EndSolve` to stop at the current point (`fit`: the limit binds there). Stops when
     the relative cost decrease falls below `ftol`, the step below `xtol`, or after
     `max_iter`; `callback(iteration, cost, lam, step)` after each accepted step.
 
@@ -151,13 +157,17 @@ def levenberg_marquardt(
         if not moving.any():
             converged, message = True, "every unknown is held at a bound (a minimum within the bounds)"
             break
-        accepted = False
+        accepted, ended = False, None
         while lam < 1e12:
             step = np.zeros_like(g)
             step[moving] = -np.linalg.solve((H + lam * np.diag(diag))[np.ix_(moving, moving)], g[moving])
             theta_new = np.clip(theta + np.clip(step[:P], -reach, reach), lower, upper)
             y0_new = y0 + step[P:].reshape(y0.shape) if problem.free_states else y0
-            admitted = admissible is None or admissible(theta, theta_new)
+            try:
+                admitted = admissible is None or admissible(theta, theta_new)
+            except EndSolve as stop:
+                ended = str(stop)
+                break
             if admitted and (
                 trial_cost is None
                 or _lowers(trial_cost(theta_new, y0_new) + prior_terms(problem, theta_new)[0], cost)
@@ -168,6 +178,9 @@ def levenberg_marquardt(
                     accepted = True
                     break
             lam = max(lam * 10.0, REJECTED_LAMBDA)
+        if ended is not None:
+            message = ended
+            break
         if not accepted:
             converged, message = True, "no step decreases the cost (at a minimum to working precision)"
             break
