@@ -296,6 +296,33 @@ def test_substep_counter_counts_each_point_once_and_admits_a_bounded_growth(monk
     assert asked == [3.0, 12.0, 13.0, 6.0, 101.0, 7.0]  # a point's count is asked when a trial is refused
 
 
+def test_a_trial_whose_parameters_overflow_is_refused_quietly(monkeypatch):
+    """A wild trial whose exp(log-parameter) overflows (a loss time without bounds) is
+    refused, without numpy's overflow warning reaching the user."""
+    import warnings
+
+    from jaxsoft.identify import output_error
+    from jaxsoft.identify.fit import substep_counter
+
+    class Exponential(_Stub):
+        def params(self, theta):
+            return np.exp(theta)
+
+    def substeps(model, params, logs, omega_dt):
+        if not np.all(np.isfinite(params)):
+            raise ValueError("the model's fastest mode is not finite")
+        return 2, 1.0
+
+    monkeypatch.setattr(output_error, "substeps", substeps)
+    problem = Exponential()
+    problem.n_sub = 2
+    _, admissible = substep_counter(problem, [], 0.5)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert not admissible(np.array([0.0]), np.array([1000.0]))
+        assert admissible(np.array([0.0]), np.array([1.0]))
+
+
 def test_a_pass_that_refused_trials_for_their_count_is_followed_by_one_from_its_estimate(monkeypatch):
     """A refused trial (it needed more than the pass's limit, 4 times its start) starts another
     pass from the estimate once the estimate's count is within a factor 2 of the limit; the

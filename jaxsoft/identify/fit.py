@@ -384,7 +384,8 @@ def substep_counter(problem, logs, omega_dt):
 
     def admissible(log_params, trial):
         try:
-            within = count(trial) <= limit
+            with np.errstate(over="ignore"):  # a wild trial's exp(log-parameter) may overflow
+                within = count(trial) <= limit
         except ValueError:  # above the cap, or no finite mode: a step too far
             within = False
         admissible.refused |= not within
