@@ -171,3 +171,58 @@ def test_an_entry_the_data_push_past_a_bound_is_held_there_without_an_interval(r
     assert fit.at_bound["kb"].tolist() == [False, True]
     np.testing.assert_allclose(fit.values["kb"][1], 0.8, rtol=1e-12)
     assert "kb[2] = 0.8  (at a bound: held there, no interval)" in fit.summary()
+
+
+def test_a_fit_whose_estimate_needs_more_substeps_is_refitted_once_from_it(monkeypatch):
+    """`refit_if_stiffer`: an estimate that needs more RK4 sub-steps than its solve used is
+    solved again from it with that count (iterations and seconds added up, a warning); one
+    that needs no more is returned as it is; a refit that still needs more says so."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from jaxsoft.identify import observation_fit
+
+    @dataclasses.dataclass
+    class Fit:
+        params: float
+        n_sub: int
+        iterations: int = 3
+        seconds: float = 1.0
+        warnings: list = dataclasses.field(default_factory=list)
+        channels: object = None
+        calibration: object = None
+        states: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((2, 4)))
+
+    # The count an estimate needs: its `params` (a number here).
+    monkeypatch.setattr(observation_fit, "substeps_at", lambda model, params, states, dt: (int(params), 1.0))
+    problem = SimpleNamespace(free=SimpleNamespace(pack=lambda params, channels, calibration: params))
+    model = SimpleNamespace(n_sections=1)
+    solved = []
+
+    def solve_from(grows):
+        def solve(theta, states, n_sub):
+            solved.append((theta, n_sub))
+            return Fit(
+                params=theta * grows, n_sub=n_sub, iterations=2, seconds=0.5, warnings=["from the solve"]
+            )
+
+        return solve
+
+    fit = Fit(params=3.0, n_sub=3)
+    assert (
+        observation_fit.refit_if_stiffer(fit, problem, model, 0.01, solve_from(1.0)) is fit and solved == []
+    )
+    again = observation_fit.refit_if_stiffer(Fit(params=6.0, n_sub=3), problem, model, 0.01, solve_from(1.0))
+    assert solved == [(6.0, 6)] and (again.n_sub, again.iterations, again.seconds) == (6, 5, 1.5)
+    assert again.warnings == [
+        (
+            "the fitted arm needs 6 RK4 sub-steps per input sample, more than the 3 of the start: refitted "
+            "from the estimate with that count"
+        ),
+        "from the solve",
+    ]
+    still = observation_fit.refit_if_stiffer(Fit(params=6.0, n_sub=3), problem, model, 0.01, solve_from(2.0))
+    assert (
+        "the refitted arm still needs 12 RK4 sub-steps per input sample, more than its 6"
+        in still.warnings[-1]
+    )

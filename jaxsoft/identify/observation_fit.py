@@ -228,6 +228,40 @@ def solve(problem, theta, states, *, n_sub, max_iter=40, ftol=1e-9, jacobian="fd
     )  # fmt: skip
 
 
+def refit_if_stiffer(fit, problem, model, dt, solve_from):
+    """`fit` (`ObservationFit`), or, when its estimate needs more RK4 sub-steps per input
+    sample than it was solved with (`substeps_at` its segment states: a stiffness or a loss
+    time grew), `solve_from(theta, states, n_sub)` once more from the estimate with that
+    count, iterations added up and a warning saying so; a warning too when even that
+    estimate needs more, or when no count can be had there."""
+
+    def needed(at):
+        """`(count, [])`, or `(None, [why not])`."""
+        try:
+            return substeps_at(model, at.params, at.states[:, : 2 * model.n_sections], dt)[0], []
+        except ValueError as error:
+            return None, [f"the fitted arm's RK4 sub-steps could not be checked: {error}"]
+
+    count, unchecked = needed(fit)
+    if count is None or count <= fit.n_sub:
+        return dataclasses.replace(fit, warnings=fit.warnings + unchecked) if unchecked else fit
+    refitted = (
+        f"the fitted arm needs {count} RK4 sub-steps per input sample, more than the {fit.n_sub} of "
+        "the start: refitted from the estimate with that count"
+    )
+    again = solve_from(problem.free.pack(fit.params, fit.channels, fit.calibration), fit.states, count)
+    after, unchecked = needed(again)
+    if after is not None and after > again.n_sub:
+        still = f"the refitted arm still needs {after} RK4 sub-steps per input sample, more than its {again.n_sub}"
+        unchecked = [f"{still}: the estimate may carry integration error (give n_sub)"]
+    return dataclasses.replace(
+        again,
+        iterations=fit.iterations + again.iterations,
+        seconds=fit.seconds + again.seconds,
+        warnings=[refitted] + again.warnings + unchecked,
+    )
+
+
 def spread_segments(problem):
     """`(problem, place)`: the problem with its segments padded to a multiple of the local
     device count (copies of the last one, zero weight) and sharded along the segment axis,
@@ -328,7 +362,7 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     or dict `{gain, offset, lag}` `(K,)` (default: the sidecar's; a free lag of 0 starts at
     `LAG_START_S`); `calibration` a `Calibration` (default: identity); `segment_s` s of
     inputs per shooting segment; `n_sub` RK4 sub-steps per input sample (default: from the
-    fastest mode at the start); `bounds` `{name: (low, high)}` SI; `noise_std` `(K,)`
+    fastest mode at the start, and once more from the estimate's, `refit_if_stiffer`); `bounds` `{name: (low, high)}` SI; `noise_std` `(K,)`
     (default: the sidecar's); `initialize`: refine the free `Params` fields' start by the
     equation error on the inverted joints (`joint_log`, at the start's channels);
     `jacobian` `"fd"` (forward differences) or `"jvp"` (forward mode);
@@ -364,7 +398,8 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
         params, channels, warnings, states = _start(
             log, model, run, segments, params, channels, free, initialize, window_s
         )
-        if n_sub is None:
+        automatic = n_sub is None
+        if automatic:
             ahead.wait("probe")
             n_sub, _ = substeps_at(model, params, states[:, : 2 * model.n_sections], float(run.dt_u))
         problem = make_observation_problem(
@@ -372,8 +407,14 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
         )
         theta = problem.free.pack(params, channels, calibration)
         ahead.wait("blocks")
-        fit = solve(problem, theta, states, n_sub=n_sub, max_iter=max_iter, ftol=ftol, jacobian=jacobian,
-                    callback=callback)  # fmt: skip
+
+        def solve_from(theta_, states_, n_sub_):
+            return solve(problem, theta_, states_, n_sub=n_sub_, max_iter=max_iter, ftol=ftol, jacobian=jacobian,
+                         callback=callback)  # fmt: skip
+
+        fit = solve_from(theta, states, n_sub)
+        if automatic:
+            fit = refit_if_stiffer(fit, problem, model, float(run.dt_u), solve_from)
     warnings = precision_warnings() + warnings + fit.warnings
     return dataclasses.replace(fit, warnings=warnings, start=params)
 
