@@ -95,6 +95,17 @@ def rosenbrock(theta, states):
     return jnp.broadcast_to(r, (states.shape[0], 2))
 
 
+def counting(blocks):
+    """`(counted, calls)`: `blocks` that also keeps each point it is evaluated at in `calls`."""
+    calls = []
+
+    def counted(theta, states):
+        calls.append(np.asarray(theta))
+        return blocks(theta, states)
+
+    return counted, calls
+
+
 def lm_problem(free_states=False, **kw):
     return make_problem(
         [sidecar_log()], free=("kb", "ke"), free_states=free_states, noise_std=1e-3, n_sub=1,
@@ -167,11 +178,8 @@ def test_levenberg_marquardt_stops_at_once_when_every_unknown_is_held_at_a_bound
     prob = lm_problem(bounds={"kb": (1.0, np.inf), "ke": (1.0, np.inf)})  # both logarithms >= 0
     start = problem.Variables(jnp.zeros(2), prob.segments.y0)
     blocks = synthetic_blocks(lambda theta, states: jnp.broadcast_to(theta + 1.0, (states.shape[0], 2)), 2)
-    calls = []
 
-    def counted(theta, states):
-        calls.append(theta)
-        return blocks(theta, states)
+    counted, calls = counting(blocks)
 
     solution, _ = solvers.levenberg_marquardt(prob, counted, start, max_iter=20)
     assert solution.converged and "held at a bound" in solution.message and len(calls) == 1
@@ -292,11 +300,9 @@ def test_a_rejected_step_raises_a_tiny_marquardt_damping_at_once():
     decades one by one."""
     prob = lm_problem()
     start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
-    blocks, calls = synthetic_blocks(rosenbrock, 2), []
+    blocks = synthetic_blocks(rosenbrock, 2)
 
-    def counted(theta, states):
-        calls.append(theta)
-        return blocks(theta, states)
+    counted, calls = counting(blocks)
 
     solution, _ = solvers.levenberg_marquardt(prob, counted, start, max_iter=1, lam=1e-10)
     assert solution.iterations == 1 and len(solution.history) == 2
@@ -308,11 +314,9 @@ def test_a_trial_screened_by_its_cost_skips_the_jacobian_of_a_rejected_step():
     one Jacobian (of the accepted trial), and the solver takes the same path to the minimum."""
     prob = lm_problem()
     start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
-    blocks, calls, costs = synthetic_blocks(rosenbrock, 2), [], []
+    blocks, costs = synthetic_blocks(rosenbrock, 2), []
 
-    def counted(theta, states):
-        calls.append(theta)
-        return blocks(theta, states)
+    counted, calls = counting(blocks)
 
     def cost(theta, states):
         costs.append(theta)
@@ -332,11 +336,9 @@ def test_a_trial_the_fit_does_not_admit_is_rejected_unevaluated():
     a failed rollout does; the shorter steps still reach the Rosenbrock minimum."""
     prob = lm_problem()
     start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
-    blocks, calls, asked = synthetic_blocks(rosenbrock, 2), [], []
+    blocks, asked = synthetic_blocks(rosenbrock, 2), []
 
-    def counted(theta, states):
-        calls.append(np.asarray(theta))
-        return blocks(theta, states)
+    counted, calls = counting(blocks)
 
     def short(theta, trial):  # trials at most 0.3 from the current point
         asked.append(float(np.max(np.abs(trial - theta))))
@@ -355,11 +357,9 @@ def test_admissible_can_end_the_solve_at_the_current_point():
     converged, with the exception's message, and evaluates nothing more."""
     prob = lm_problem()
     start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
-    blocks, calls, points = synthetic_blocks(rosenbrock, 2), [], []
+    blocks, points = synthetic_blocks(rosenbrock, 2), []
 
-    def counted(theta, states):
-        calls.append(np.asarray(theta))
-        return blocks(theta, states)
+    counted, calls = counting(blocks)
 
     def ends_on_the_third(theta, trial):
         points.append(np.asarray(theta))
