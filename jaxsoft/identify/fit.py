@@ -380,7 +380,7 @@ def substep_counter(problem, logs, omega_dt):
             known[key] = output_error.substeps(problem.model, params, logs, omega_dt)[0]
         return known[key]
 
-    limit = MAX_SUBSTEP_GROWTH * problem.n_sub
+    limit = substep_limit(problem.n_sub)
 
     def admissible(log_params, trial):
         try:
@@ -389,7 +389,7 @@ def substep_counter(problem, logs, omega_dt):
         except ValueError:  # above the cap, or no finite mode: a step too far
             within = False
         admissible.refused |= not within
-        if not within and 2 * count(log_params) > limit:
+        if not within and near_the_limit(count(log_params), problem.n_sub):
             raise solvers.EndSolve(
                 f"a trial step needs more than {limit} RK4 sub-steps per sample, the pass's limit, from an "
                 f"estimate that needs {count(log_params)} (the limit binds there)"
@@ -398,6 +398,17 @@ def substep_counter(problem, logs, omega_dt):
 
     admissible.refused = False  # whether a trial was refused: `refine` then passes again
     return count, admissible
+
+
+def substep_limit(start):
+    """The most RK4 sub-steps per sample a trial may need in a pass that started with `start`."""
+    return MAX_SUBSTEP_GROWTH * start
+
+
+def near_the_limit(count, start):
+    """Whether a point that needs `count` sub-steps is within a factor 2 of its pass's limit
+    (`substep_limit(start)`): there a refused trial means the limit binds."""
+    return 2 * count > substep_limit(start)
 
 
 def refine(problem, theta, logs, solve, omega_dt, say=lambda message: None):
@@ -424,17 +435,17 @@ def refine(problem, theta, logs, solve, omega_dt, say=lambda message: None):
             say(f"the estimate is evaluated with {used} RK4 sub-steps per sample")
         # A refusal matters once the estimate's count nears the pass's limit: a wild trial far
         # from it (a light joint's damping flung up) was only a rejected step.
-        refused = refused and 2 * used > MAX_SUBSTEP_GROWTH * n_sub
+        refused = refused and near_the_limit(used, n_sub)
         if needed <= used and not refused:
             break
         last = attempt == MAX_PASSES
         if refused:
-            limit = MAX_SUBSTEP_GROWTH * n_sub
             warnings.append(
-                f"pass {attempt} refused trial steps that need more than {limit} RK4 sub-steps per sample "
+                f"pass {attempt} refused trial steps that need more than {substep_limit(n_sub)} RK4 "
+                "sub-steps per sample "
                 + (
-                    f"in the last of {MAX_PASSES} passes: the estimate may sit where that limit held it (give "
-                    "bounds on ke and the dissipation)"
+                    f"in the last of {MAX_PASSES} passes: the estimate may sit where that limit held it "
+                    "(give bounds on ke and the dissipation)"
                     if last
                     else f"({MAX_SUBSTEP_GROWTH} times its start): refitting from its estimate"
                 )

@@ -252,8 +252,10 @@ def refit_if_stiffer(fit, problem, model, dt, solve_from):
     again = solve_from(problem.free.pack(fit.params, fit.channels, fit.calibration), fit.states, count)
     after, unchecked = needed(again)
     if after is not None and after > again.n_sub:
-        still = f"the refitted arm still needs {after} RK4 sub-steps per input sample, more than its {again.n_sub}"
-        unchecked = [f"{still}: the estimate may carry integration error (give n_sub)"]
+        unchecked = [
+            f"the refitted arm still needs {after} RK4 sub-steps per input sample, more than "
+            + f"its {again.n_sub}: the estimate may carry integration error (give n_sub)"
+        ]
     return dataclasses.replace(
         again,
         iterations=fit.iterations + again.iterations,
@@ -362,7 +364,8 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     or dict `{gain, offset, lag}` `(K,)` (default: the sidecar's; a free lag of 0 starts at
     `LAG_START_S`); `calibration` a `Calibration` (default: identity); `segment_s` s of
     inputs per shooting segment; `n_sub` RK4 sub-steps per input sample (default: from the
-    fastest mode at the start, and once more from the estimate's, `refit_if_stiffer`); `bounds` `{name: (low, high)}` SI; `noise_std` `(K,)`
+    fastest mode at the start, and once more from the estimate's, `refit_if_stiffer`);
+    `bounds` `{name: (low, high)}` SI; `noise_std` `(K,)`
     (default: the sidecar's); `initialize`: refine the free `Params` fields' start by the
     equation error on the inverted joints (`joint_log`, at the start's channels);
     `jacobian` `"fd"` (forward differences) or `"jvp"` (forward mode);
@@ -409,8 +412,10 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
         ahead.wait("blocks")
 
         def solve_from(theta_, states_, n_sub_):
-            return solve(problem, theta_, states_, n_sub=n_sub_, max_iter=max_iter, ftol=ftol, jacobian=jacobian,
-                         callback=callback)  # fmt: skip
+            return solve(
+                problem, theta_, states_, n_sub=n_sub_, max_iter=max_iter, ftol=ftol, jacobian=jacobian,
+                callback=callback,
+            )  # fmt: skip
 
         fit = solve_from(theta, states, n_sub)
         if automatic:
