@@ -76,3 +76,34 @@ def test_an_error_in_the_call_is_raised_in_the_caller_and_a_stopped_meter_stops_
     meter.stopping = True
     with pytest.raises(Stopped, match="stopped between windows"):
         meter.advance(0.5)
+
+
+def test_a_signal_while_the_call_thread_starts_still_waits_for_the_call(monkeypatch):
+    """A signal that arrives inside `Thread.start` is kept until the thread is started, then
+    raised where `Meter.run` joins the call: no compiled call outlives the stop."""
+    import signal
+    import time
+
+    from jaxsoft import cli
+    from jaxsoft.interrupts import PENDING
+    from jaxsoft.mc import progress
+
+    class SignalledOnStart(threading.Thread):
+        def start(self):
+            super().start()
+            cli._raise_for(signal.SIGINT, None)  # as the handler runs it, mid-start
+
+    monkeypatch.setattr(progress.threading, "Thread", SignalledOnStart)
+    finished = []
+
+    def call():
+        time.sleep(0.3)
+        finished.append(True)
+
+    meter = Meter(None, n_chunks=1, n_samples=1)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            meter.run(call)
+        assert finished == [True] and meter.stopping
+    finally:
+        PENDING.clear()
