@@ -126,13 +126,17 @@ def test_the_lowest_holdout_error_wins_else_the_lowest_bic():
 def test_the_table_marks_the_chosen_candidate():
     rows = [comparison_row("viscous", fake_result(predictions=[prediction("holdout", [0.25])]), 2.0),
             comparison_row("rayleigh", fake_result(predictions=[prediction("holdout", None)]), 3.0)]  # fmt: skip
+    rows[1]["converged"] = False
     lines = selection.Selection({}, rows, "viscous", "", 0.25).table().splitlines()
-    assert lines[0].split() == ["damping", "chi2/dof", "AIC", "BIC", "hold-out", "NRMSE*", "fit", "s"]
-    assert lines[1].split()[:3] == ["*", "viscous", "0.100"] and lines[1].split()[-2:] == ["0.2500", "2.0"]
-    assert lines[2].startswith("  rayleigh") and lines[2].split()[-2:] == ["failed", "3.0"]
+    header = ["damping", "chi2/dof", "AIC", "BIC", "hold-out", "NRMSE*", "fit", "s", "converged"]
+    assert lines[0].split() == header
+    assert lines[1].split()[:3] == ["*", "viscous", "0.100"]
+    assert lines[1].split()[-3:] == ["0.2500", "2.0", "yes"]
+    assert lines[2].startswith("  rayleigh") and lines[2].split()[-3:] == ["failed", "3.0", "no"]
+    assert len({len(line) for line in lines}) == 1  # aligned
     rows[1] = comparison_row("rayleigh", fake_result(predictions=[prediction("holdout", [None])]), 3.0)
     line = selection.Selection({}, rows, "viscous", "", 0.25).table().splitlines()[2]
-    assert line.split()[-3:] == ["below", "noise", "3.0"]
+    assert line.split()[-4:] == ["below", "noise", "3.0", "yes"]
 
 
 # -- select_damping's fits (fit replaced) --

@@ -94,8 +94,12 @@ class Selection:
         return self.results[self.chosen]
 
     def table(self):
-        """The rows as aligned text, one line per candidate (the chosen one marked `*`)."""
-        head = f"  {'damping':<24}{'chi2/dof':>10}{'AIC':>14}{'BIC':>14}{'hold-out NRMSE*':>16}{'fit s':>8}"
+        """The rows as aligned text, one line per candidate (the chosen one marked `*`; an
+        unconverged fit's chi^2/dof is only an upper bound of its model's)."""
+        head = (
+            f"  {'damping':<24}{'chi2/dof':>10}{'AIC':>14}{'BIC':>14}{'hold-out NRMSE*':>16}{'fit s':>8}"
+            f"{'converged':>11}"
+        )
         lines = [head]
         for row in self.rows:
             mark = "*" if row["damping"] == self.chosen else " "
@@ -106,7 +110,7 @@ class Selection:
             )
             lines.append(
                 f"{mark} {row['damping']:<24}{row['chi2_per_dof']:10.3f}{row['aic']:14.6g}{row['bic']:14.6g}"
-                f"{score:>16}{row['fit_s']:8.1f}"
+                f"{score:>16}{row['fit_s']:8.1f}{'yes' if row['converged'] else 'no':>11}"
             )
         return "\n".join(lines)
 
