@@ -171,6 +171,12 @@ def test_without_a_holdout_the_candidates_are_scored_on_one_then_the_winner_refi
     assert chosen.result.metrics["cost"] == 3  # the refit, not the scored fit
     assert chosen.reason.endswith("; then refitted on the whole logs (the scores held out the last 25%)")
     assert said[0] == "damping selection: holding out the last 25% of each log to score the candidates"
+    done = [line for line in said if " done: " in line]
+    assert done[0].startswith(
+        "damping candidate viscous done: chi^2/dof 0.010, hold-out NRMSE* 0.4000, converged, "
+    )
+    assert done[1].startswith("damping candidate rayleigh done: chi^2/dof 0.020, hold-out NRMSE* 0.2000, ")
+    assert len(done) == 2 and said.index(done[0]) < said.index("damping candidate rayleigh")
     assert "damping rayleigh chosen (lowest hold-out NRMSE* 0.2000" in said[-1]
     assert [row["damping"] for row in chosen.rows] == ["viscous", "rayleigh"]
 

@@ -103,14 +103,9 @@ class Selection:
         lines = [head]
         for row in self.rows:
             mark = "*" if row["damping"] == self.chosen else " "
-            score = (
-                row.get("holdout", "failed")
-                if row["holdout_nrmse"] is None
-                else f"{row['holdout_nrmse']:.4f}"
-            )
             lines.append(
                 f"{mark} {row['damping']:<24}{row['chi2_per_dof']:10.3f}{row['aic']:14.6g}{row['bic']:14.6g}"
-                f"{score:>16}{row['fit_s']:8.1f}{'yes' if row['converged'] else 'no':>11}"
+                f"{score_text(row):>16}{row['fit_s']:8.1f}{'yes' if row['converged'] else 'no':>11}"
             )
         return "\n".join(lines)
 
@@ -161,6 +156,18 @@ def comparison_row(name, result, seconds):
     }
 
 
+def score_text(row):
+    """A row's hold-out score as shown: the NRMSE*, or why there is none."""
+    return row.get("holdout", "failed") if row["holdout_nrmse"] is None else f"{row['holdout_nrmse']:.4f}"
+
+
+def outcome(row):
+    """A table row in one line, said as its candidate ends: chi^2/dof, hold-out score,
+    convergence, fit time."""
+    state = "converged" if row["converged"] else "not converged"
+    return f"chi^2/dof {row['chi2_per_dof']:.3f}, hold-out NRMSE* {score_text(row)}, {state}, {row['fit_s']:.1f} s"
+
+
 def choose(rows):
     """`(label, reason)`: the lowest hold-out NRMSE, else the lowest BIC, with why no hold-out
     scored (every prediction failed, nothing held out moves above the noise, or no hold-out)."""
@@ -206,6 +213,7 @@ def select_damping(
         begin = time.perf_counter()
         results[name] = fit(logs, damping=name, holdout=scoring, **common)
         rows.append(comparison_row(name, results[name], time.perf_counter() - begin))
+        say(f"damping candidate {name} done: {outcome(rows[-1])}")
     chosen, reason = choose(rows)
     if scoring != holdout:
         say(f"damping {chosen} chosen ({reason}): refitting it on the whole logs")
