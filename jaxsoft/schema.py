@@ -198,11 +198,14 @@ class Text(Spec):
 @dataclasses.dataclass(frozen=True)
 class Names(Spec):
     """A list of distinct strings, from `choices` (a tuple, or a function of the context
-    returning one; None: any), named `what` in messages; `allow_empty`."""
+    returning one; None: any), named `what` in messages; `allow_empty`. `normalize`
+    (optional): each string's canonical spelling, taken before the checks and returned
+    (e.g. a sum written in any order)."""
 
     choices: tuple | Callable | None = None
     what: str = "names"
     allow_empty: bool = False
+    normalize: Callable | None = None
 
     def kind(self):
         options = self.choices if isinstance(self.choices, tuple) else None
@@ -215,6 +218,9 @@ class Names(Spec):
             raise ConfigError(f'{where} must be a list of {self.what}, e.g. ["{example}"], got {_got(value)}')
         if not value and not self.allow_empty:
             raise ConfigError(f"{where} must list at least one of the {self.what}, got []")
+        if any(not v.strip() for v in value):
+            raise ConfigError(f"{where}: an empty name among the {self.what}, got {value}")
+        value = [self.normalize(v) for v in value] if self.normalize else value
         if len(set(value)) != len(value):
             raise ConfigError(f"{where}: {self.what} must be distinct, got {value}")
         unknown = [v for v in value if options is not None and v not in options]

@@ -278,6 +278,18 @@ def write_and_load(tmp_path, config, load):
         ),
         ("identify", ("init", "kb"), 0.0, r"\[init\] kb must be a positive number"),
         (
+            "identify",
+            ("fit", "damping"),
+            ["viscous", " "],
+            r"\[fit\] damping: an empty name among the damping",
+        ),
+        (
+            "identify",
+            ("fit", "damping"),
+            ["rayleigh+material", "material + rayleigh"],
+            r"damping models must be distinct, got \['rayleigh\+material', 'rayleigh\+material'\]",
+        ),
+        (
             "montecarlo",
             ("distributions", "ke", "low"),
             70.0,
@@ -389,6 +401,12 @@ def test_defaults_are_filled_in_and_shapes_broadcast(tmp_path):
     job = write_and_load(tmp_path, IDENTIFY, load_identify)
     np.testing.assert_array_equal(job["bounds"]["ke"][1], [1e7])
     assert job["fit"]["max_iter"] == 5 and job["free"] == ["kb", "ke"]
+
+
+def test_a_damping_sum_may_be_written_in_any_order(tmp_path):
+    job = write_and_load(tmp_path, replaced(IDENTIFY, ("fit", "damping"), ["material + rayleigh", "auto"]),
+                         load_identify)  # fmt: skip
+    assert job["fit"]["damping"] == ["rayleigh+material", "auto"]
 
 
 @pytest.mark.parametrize("command", ["simulate", "identify", "montecarlo"])

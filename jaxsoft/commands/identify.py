@@ -16,6 +16,7 @@ from jaxsoft.config import FIELDS, NON_NEGATIVE, POSITIVE, field_spec
 from jaxsoft.identify.observation_unknowns import CALIBRATION_FIELDS, CHANNEL_FIELDS
 from jaxsoft.identify.parameterization import FITTABLE
 from jaxsoft.identify.selection import MODELS as DAMPING_MODELS
+from jaxsoft.identify.selection import label, parse_candidate
 from jaxsoft.outputs import check_output_folder
 from jaxsoft.schema import (
     Choice,
@@ -37,6 +38,17 @@ DEFAULT_FREE = ["kb", "ke", "rest_length", "damping"]
 DAMPING_CHOICES = tuple(
     "+".join(combo) for k in range(1, 4) for combo in itertools.combinations(DAMPING_MODELS, k)
 ) + ("auto",)
+
+
+def canonical_damping(name):
+    """A damping model's canonical spelling: a sum in `DAMPING_MODELS`' order (`material+rayleigh`
+    -> `rayleigh+material`), spaces dropped; a name that is no model sum (`auto`, a typo) as given."""
+    try:
+        return label(parse_candidate(name))
+    except ValueError:
+        return name.strip()
+
+
 # What `write_outputs` may write (the PNGs depend on the logs): checked before the fit.
 OUTPUTS = ("params.json", "metrics.json", "loss.png", "model_selection.json")
 OUTPUT_PATTERNS = tuple(
@@ -157,7 +169,7 @@ SCHEMA = Table(
                 "initial": Choice("initial state of the open-loop predictions", choices=("fit", "log", "rest")),
                 "damping": Names("dissipation models to fit side by side, picked by hold-out error (--damping; "
                                  "absent: free as given); see docs/dissipation.md", choices=DAMPING_CHOICES,
-                                 what="damping models"),
+                                 what="damping models", normalize=canonical_damping),
             },
         ),
     },
