@@ -226,3 +226,28 @@ def test_a_fit_whose_estimate_needs_more_substeps_is_refitted_once_from_it(monke
         "the refitted arm still needs 12 RK4 sub-steps per input sample, more than its 6"
         in still.warnings[-1]
     )
+
+
+def test_a_fit_whose_substeps_cannot_be_checked_says_so(monkeypatch):
+    """`refit_if_stiffer` where the estimate has no count (no finite mode): the fit as it is,
+    with a warning that its sub-steps could not be checked, and no refit."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from jaxsoft.identify import observation_fit
+
+    def no_count(model, params, states, dt):
+        raise ValueError("the model's fastest mode is not finite")
+
+    monkeypatch.setattr(observation_fit, "substeps_at", no_count)
+    Fit = dataclasses.make_dataclass("Fit", ["params", "states", "n_sub", "warnings"])
+    fit = Fit(1.0, np.zeros((2, 4)), 3, ["earlier"])
+    refits = []
+    checked = observation_fit.refit_if_stiffer(
+        fit, None, SimpleNamespace(n_sections=1), 0.01, lambda *args: refits.append(args)
+    )
+    assert refits == [] and checked.n_sub == 3
+    assert checked.warnings == [
+        "earlier",
+        "the fitted arm's RK4 sub-steps could not be checked: the model's fastest mode is not finite",
+    ]
