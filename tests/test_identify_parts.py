@@ -372,7 +372,8 @@ def test_a_mode_faster_than_the_samples_resolve_needs_only_a_stable_substep():
     only aliased: the accuracy count follows the modes below it, while the damped rate's
     stability count holds for all (11 sub-steps, not the 43 of `omega_max h <= 0.5`).
     Sampled ten times finer, the axial mode is resolved and sets the accuracy count; with
-    Kelvin-Voigt loss times (fitted through the fastest modes) every mode counts too."""
+    Kelvin-Voigt loss times (fitted through the fastest modes) the aliased modes count too,
+    to `omega h <= 2 omega_dt`."""
     stiff = ONE.replace(ke=6e5)  # bending about 61 rad/s, axial about 2.1e3 rad/s
     for dt, axial_resolved in ((0.01, False), (0.001, True)):
         (omegas, rates), log = _modes(stiff, dt)
@@ -383,7 +384,30 @@ def test_a_mode_faster_than_the_samples_resolve_needs_only_a_stable_substep():
         assert (n_sub == math.ceil(omega_max * dt / 0.5)) == axial_resolved
     material = stiff.replace(loss_time=[1e-6, 1e-6])
     (omegas, _), log = _modes(material, 0.01)
-    assert output_error.substeps(PCC(1), material, [log])[0] == math.ceil(np.max(omegas) * 0.01 / 0.5) > 11
+    aliased = math.ceil(np.max(omegas) * 0.01 / (output_error.ALIASED_OMEGA_FACTOR * 0.5))
+    assert output_error.substeps(PCC(1), material, [log])[0] == aliased > 11
+
+
+def test_kelvin_voigt_count_holds_a_ringing_aliased_mode_to_its_accuracy():
+    """A lightly damped axial mode (2.1e3 rad/s, loss time 0.1 ms) above the Nyquist rate
+    of 100 Hz samples, excited by a force step: the open loop with the count `substeps_at`
+    chooses (22, `omega h <= 1`) is within 3e-4 of the motion's range of one with 8 times
+    as many sub-steps; with the stability count alone (11) it is more than 10 times off."""
+    params = ONE.replace(ke=6e5, damping=[0.0, 0.0], loss_time=[1e-4, 1e-3])
+    dt, t = 0.01, np.arange(101) * 0.01
+    tau = np.stack([20.0 * np.sin(7.0 * t) + 50.0 * (t > 0.3), 0.5 * np.sin(3.0 * t)], axis=1)
+    y0 = jnp.array([0.35, 0.5, 0.0, 0.0])
+    n_sub, _ = output_error.substeps_at(PCC(1), params, [y0[:2]], dt)
+    rate = float(output_error._probe(PCC(1), params, y0[:2])[1])
+    stable = math.ceil(rate * dt / output_error.STABLE_RATE_H)
+    reference = output_error.open_loop(PCC(1), params, y0, tau, dt, 8 * n_sub)[0]
+
+    def error(n):
+        return np.max(np.abs(output_error.open_loop(PCC(1), params, y0, tau, dt, n)[0] - reference)[:, 0])
+
+    span = np.ptp(reference[:, 0])
+    assert n_sub == 22 and stable == 11
+    assert error(n_sub) < 3e-4 * span and error(stable) > 10 * error(n_sub)
 
 
 def test_substeps_refuse_a_count_above_the_cap_and_a_non_finite_mode():
@@ -402,13 +426,13 @@ def test_open_loop_compiles_once_whatever_the_log_length_and_substeps():
     """A stiffer estimate asks for more sub-steps, and a prediction may be of a log of any
     length: neither may cost a new compile (the open loop runs in pieces of one program)."""
     logs = [smooth_log(41, 0.01), smooth_log(2 * output_error.OPEN_LOOP_CHUNK + 31, 0.01)]
-    before = output_error.open_loop_chunk._cache_size()
+    output_error.open_loop_chunk.clear_cache()  # whatever an earlier test compiled
     runs = [
         output_error.open_loop(PCC(1), ONE, *output_error.open_loop_arguments(log, 1)[:3], np.int32(n))
         for log in logs
         for n in (1, 2, 5)
     ]
-    assert output_error.open_loop_chunk._cache_size() == before + 1
+    assert output_error.open_loop_chunk._cache_size() == 1
     assert all(int(status.code) == 0 for _, status in runs)
     assert runs[0][0].shape == (41, 2) and runs[3][0].shape == (logs[1].t.size, 2)
     errors = [float(np.max(np.abs(run[0] - runs[2][0]))) for run in runs[:2]]

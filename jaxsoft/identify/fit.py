@@ -189,8 +189,9 @@ def fit(
     - `jacobian` (LM): `"fd"` (vmapped forward differences of the rollout, default) or
       `"jvp"` (`jax.jacfwd` through the rollout, exact; about 7x slower here).
     - `omega_dt`: RK4 sub-steps are chosen so that `omega h <= omega_dt` for every mode
-      the samples resolve (below the Nyquist rate pi / dt; all, with Kelvin-Voigt loss
-      times), and the damped rate times h <= 2 for all (`output_error.substeps_at`);
+      the samples resolve (below the Nyquist rate pi / dt; with Kelvin-Voigt loss times
+      the faster ones too, to `2 omega_dt`), and the damped rate times h <= 2 for all
+      (`output_error.substeps_at`);
       Levenberg-Marquardt evaluates each point with the count it needs (`substep_counter`).
     - `max_iter`, `ftol`: stop after `max_iter` iterations (per pass) or when an accepted
       step lowers the cost by less than `ftol` (relative).

@@ -23,6 +23,9 @@ from jaxsoft.models.analysis import natural_frequencies_and_rate
 
 # RK4 is stable for |lambda h| below about 2.8 (2.785 on the negative real axis).
 STABLE_RATE_H = 2.0
+# With Kelvin-Voigt loss times, the modes above the Nyquist rate are integrated to
+# `omega h <= ALIASED_OMEGA_FACTOR omega_dt` (see `substeps_at`).
+ALIASED_OMEGA_FACTOR = 2.0
 # No fit asks for more RK4 sub-steps per sample than this: beyond it, a clear error.
 MAX_SUBSTEPS = 2000
 # Open loops run in pieces of this many sample intervals: one compiled program for any length.
@@ -62,23 +65,33 @@ def substeps_at(model, params, states, dt, omega_dt=0.5):
     """RK4 sub-steps per sample interval of `dt` s: `omega h <= omega_dt` for each natural
     frequency `omega` that samples every `dt` s resolve (up to the Nyquist rate `pi / dt`:
     a faster mode shows in them only aliased, so integrating it accurately fits nothing;
-    the stiff axial modes of a soft arm are such), or for every mode when `params` have
-    Kelvin-Voigt loss times (they act most on the fastest modes, and are fitted through
-    them: on the Cosserat decay log a rayleigh+material fit ends at chi^2/dof 1.154 with
-    the aliased modes integrated loosely, 1.144 with all resolved, 2026-12-21); and for
-    every mode stability, `rate_max h <= STABLE_RATE_H`; the frequencies and `rate_max` from
+    the stiff axial modes of a soft arm are such); with Kelvin-Voigt loss times (they act
+    most on the fastest modes, and are fitted through them), the faster modes too, to
+    `omega h <= ALIASED_OMEGA_FACTOR omega_dt`; and for every mode stability,
+    `rate_max h <= STABLE_RATE_H`. The frequencies and `rate_max` come from
     `jaxsoft.models.analysis.natural_frequencies_and_rate` at the joint vectors `states`
     (each `(2N,)`). Returns `(n_sub, omega_max)`, `omega_max` the fastest mode resolved or
-    not; raises `ValueError` above `MAX_SUBSTEPS`."""
+    not; raises `ValueError` above `MAX_SUBSTEPS`.
+
+    The looser bound on the aliased modes, measured on the Cosserat logs (rayleigh+material
+    fits of chirp and decay, open loops of chirp, decay and steps, 2026-12-21): the open
+    loop at `omega h <= 1` differs from one with 52 sub-steps by at most 0.003 noise stds
+    (0.0002 at 0.5); the fits give kb within 0.02 % and chi^2/dof within 0.2 % of those at
+    0.5, in 70-80 s instead of 105 s (7 and 10 sub-steps instead of 13)."""
     probes = [_probe(model, params, jnp.asarray(q)) for q in states]
     omegas, rates = (np.asarray(x) for x in zip(*probes))
     # Checked first: a NaN mode (a singular mass matrix) must not drop out of the comparisons.
     if not (np.all(np.isfinite(omegas)) and np.all(np.isfinite(rates))):
         raise ValueError("the model's fastest mode is not finite at the logged states: check the parameters")
     omega, rate = float(np.max(omegas)), float(np.max(rates))
-    seen = np.inf if np.any(np.asarray(params.loss_time) > 0) else np.pi / dt
-    resolved = float(np.max(omegas, initial=0.0, where=omegas <= seen))
-    n_sub = max(1, math.ceil(resolved * dt / omega_dt), math.ceil(rate * dt / STABLE_RATE_H))
+    seen = omegas <= np.pi / dt
+    resolved = float(np.max(omegas, initial=0.0, where=seen))
+    kelvin_voigt = np.any(np.asarray(params.loss_time) > 0)
+    aliased = float(np.max(omegas, initial=0.0, where=~seen)) if kelvin_voigt else 0.0
+    n_sub = max(
+        1, math.ceil(resolved * dt / omega_dt), math.ceil(aliased * dt / (ALIASED_OMEGA_FACTOR * omega_dt)),
+        math.ceil(rate * dt / STABLE_RATE_H),
+    )  # fmt: skip
     if n_sub > MAX_SUBSTEPS:
         raise ValueError(
             f"the arm's stiffest mode ({omega:.3g} rad/s, damped rate {rate:.3g} 1/s at the current "
