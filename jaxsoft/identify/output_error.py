@@ -77,7 +77,7 @@ def substeps_at(model, params, states, dt, omega_dt=0.5):
     fits of chirp and decay, open loops of chirp, decay and steps, 2026-12-21): the open
     loop at `omega h <= 1` differs from one with 52 sub-steps by at most 0.003 noise stds
     (0.0002 at 0.5); the fits give kb within 0.02 % and chi^2/dof within 0.2 % of those at
-    0.5, in 70-80 s instead of 105 s (7 and 10 sub-steps instead of 13)."""
+    0.5, in 71-83 s instead of 104-106 s (7 and 10 sub-steps instead of 13)."""
     probes = [_probe(model, params, jnp.asarray(q)) for q in states]
     omegas, rates = (np.asarray(x) for x in zip(*probes))
     # Checked first: a NaN mode (a singular mass matrix) must not drop out of the comparisons.
