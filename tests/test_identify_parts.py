@@ -405,9 +405,9 @@ def test_kelvin_voigt_count_holds_a_ringing_aliased_mode_to_its_accuracy():
     def error(n):
         return np.max(np.abs(output_error.open_loop(PCC(1), params, y0, tau, dt, n)[0] - reference)[:, 0])
 
-    span = np.ptp(reference[:, 0])
+    span, chosen = np.ptp(reference[:, 0]), error(n_sub)
     assert n_sub == 22 and stable == 11
-    assert error(n_sub) < 3e-4 * span and error(stable) > 10 * error(n_sub)
+    assert chosen < 3e-4 * span and error(stable) > 10 * chosen
 
 
 def test_substeps_refuse_a_count_above_the_cap_and_a_non_finite_mode():
