@@ -110,7 +110,7 @@ def main():
     t1 = 1.0 if args.quick else 10.0
     batch = args.batch or (64 if args.quick else 1024)
     repeats = 1 if args.quick else 3
-    n_steps = int(round(t1 / dt))
+    n_steps = round(t1 / dt)
     save_every = 10
     rows, results = [], {}
 

@@ -59,8 +59,10 @@ class Params:
 
     def __init__(self, mass, kb, ke, rest_length, damping=0.0, gravity=9.81, rayleigh=0.0, loss_time=0.0):
         n = _infer_sections(mass=mass, kb=kb, ke=ke, rest_length=rest_length)
-        given = dict(mass=mass, kb=kb, ke=ke, rest_length=rest_length, damping=damping, gravity=gravity,
-                     rayleigh=rayleigh, loss_time=loss_time)  # fmt: skip
+        given = {
+            "mass": mass, "kb": kb, "ke": ke, "rest_length": rest_length, "damping": damping,
+            "gravity": gravity, "rayleigh": rayleigh, "loss_time": loss_time,
+        }  # fmt: skip
         values = {name: _per(value, field_shape(name, n), name) for name, value in given.items()}
         _check_values(values)
         for name, value in values.items():
@@ -94,13 +96,13 @@ class Params:
         damping = np.concatenate([np.full(n_sections, 2.0), np.full(n_sections, 0.01)])
         return cls(mass=mass, kb=youngs * inertia, ke=ke, rest_length=rest, damping=damping, gravity=gravity)
 
-    def replace(self, **changes) -> "Params":
+    def replace(self, **changes) -> Params:
         """A copy with some fields changed (validated like the constructor)."""
         values = {name: getattr(self, name) for name in _FIELDS}
         values.update(changes)
         return Params(**values)
 
-    def astype(self, dtype) -> "Params":
+    def astype(self, dtype) -> Params:
         return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), self)
 
 

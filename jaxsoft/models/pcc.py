@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import operator
 from typing import ClassVar
 
 import jax
@@ -142,7 +143,7 @@ class PCC(ContinuumModel):
             terms = [section_terms(d[i], kappa[i], dd[i], dkappa[i], lam, w, True) for i in range(n)]
         else:  # every section at once, along a section axis
             stacked = section_terms(*(jnp.stack(x) for x in (d, kappa, dd, dkappa)), lam, w, False)
-            terms = [jax.tree_util.tree_map(lambda x: x[i], stacked) for i in range(n)]
+            terms = [jax.tree_util.tree_map(operator.itemgetter(i), stacked) for i in range(n)]
         mass = [params.mass[i] for i in range(n)]
         return inertia_and_forces(d, kappa, dd, dkappa, terms, mass, params.gravity)
 

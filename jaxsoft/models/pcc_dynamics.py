@@ -105,9 +105,9 @@ def _section_sums(theta, lam, w, unroll):
     `unroll`: every value of `theta`'s shape (a scan over the nodes); otherwise a node
     axis appended to `theta` and summed over."""
     if not unroll:
-        along_nodes = lambda x: jnp.asarray(x, theta.dtype).reshape((1,) * theta.ndim + (-1,))  # noqa: E731
+        along_nodes = lambda x: jnp.asarray(x, theta.dtype).reshape((1,) * theta.ndim + (-1,))
         node = _node_values(theta[..., None] * along_nodes(lam), arc_functions)
-        weight = lambda power: along_nodes(w * lam**power)  # noqa: E731
+        weight = lambda power: along_nodes(w * lam**power)
         out = {name: tuple(jnp.sum(weight(p) * x, -1) for x in v(node)) for name, p, v in _SUMS}
         out.update({name: jnp.sum(weight(p) * v(node), -1) for name, p, v in _MOMENTS})
         return out
@@ -119,12 +119,17 @@ def _section_sums(theta, lam, w, unroll):
         l_k, w_k = xs
         values = _node_values(theta * l_k, arc_function_parts)
         terms = [value(values) for _, _, value in _SUMS] + [value(values) for _, _, value in _MOMENTS]
-        return [jax.tree_util.tree_map(lambda a, v: a + w_k[j] * v, acc[j], terms[j]) for j in range(len(terms))], None
+        return [_add_weighted(a, v, w_k[j]) for j, (a, v) in enumerate(zip(acc, terms))], None
 
     zero = 0.0 * theta
     init = [(zero, zero)] * len(_SUMS) + [zero] * len(_MOMENTS)
     acc, _ = jax.lax.scan(node, init, (jnp.asarray(lam, theta.dtype), weights), unroll=_node_unroll(len(lam)))
     return dict(zip(names, acc))
+
+
+def _add_weighted(acc, value, weight):
+    """`acc + weight * value` leaf by leaf (pytrees of one structure)."""
+    return jax.tree_util.tree_map(lambda a, v: a + weight * v, acc, value)
 
 
 def section_terms(d, kappa, dd, dkappa, lam, w, unroll):
