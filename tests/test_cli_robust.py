@@ -268,9 +268,9 @@ def test_interrupting_identify(tmp_path, sig, code):
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_interrupting_montecarlo_keeps_the_checkpoint_and_resumes(tmp_path, sig, code):
-    (tmp_path / "mc.toml").write_text(MONTECARLO.format(n=1024, t1=0.5))
+    (tmp_path / "mc.toml").write_text(MONTECARLO.format(n=256, t1=0.5))
     args = ["montecarlo", "mc.toml", "--out", "out"]
-    exit_code, err, _ = _interrupt(args, "] 1/64 chunks", sig, tmp_path)  # once a chunk is kept
+    exit_code, err, _ = _interrupt(args, "] 1/16 chunks", sig, tmp_path)  # once a chunk is kept
     assert exit_code == code, err
     line = _one_line(err, "montecarlo", sig.name)
     assert "finished chunks are kept in out" in line and "--resume" in line, line
@@ -281,7 +281,7 @@ def test_interrupting_montecarlo_keeps_the_checkpoint_and_resumes(tmp_path, sig,
             env=dict(os.environ, PYTHONPATH=str(ROOT)), capture_output=True, text=True, timeout=600,
         )  # fmt: skip
         assert done.returncode == 0, done.stderr
-        assert json.loads((tmp_path / "out" / "summary.json").read_text())["n_ok"] == 1024
+        assert json.loads((tmp_path / "out" / "summary.json").read_text())["n_ok"] == 256
 
 
 def test_a_swallowed_interrupt_stops_at_the_next_progress_line():

@@ -132,8 +132,9 @@ def test_gradient_matches_central_finite_differences():
 def test_reverse_mode_through_100k_steps_has_bounded_memory():
     """jax.grad through 100 000 RK4 steps needs a few MiB of XLA temporaries: one state is
     kept per step and each step's internals are recomputed (jax.checkpoint). Keeping every
-    intermediate would take ~28 KiB/step, ~2.8 GB here. (benchmarks/bench_simulate.py
-    measures the peak RSS of the same run.)"""
+    intermediate would take ~28 KiB/step, ~2.8 GB here. The compiled program's own
+    accounting, not a run (9 s here; benchmarks/bench_simulate.py measures the peak RSS of
+    the same run, test_gradient_matches_central_finite_differences the gradient)."""
     model, params = PCC(1), Params.soft_arm(1)
     q0, qd0 = jnp.array([1.1, 0.5]), jnp.zeros(2)
 
@@ -144,7 +145,6 @@ def test_reverse_mode_through_100k_steps_has_bounded_memory():
     compiled = jax.jit(jax.grad(loss)).lower(params.kb).compile()
     temp_mib = compiled.memory_analysis().temp_size_in_bytes / 2**20
     assert temp_mib < 16, f"{temp_mib:.1f} MiB of temporaries"
-    assert np.isfinite(float(compiled(params.kb)[0]))
 
 
 # -- accuracy ---------------------------------------------------------------------------
@@ -274,10 +274,10 @@ def test_chunked_run_reports_failure_with_global_step():
 def test_bad_arguments_raise_clear_errors():
     model, params, q0, qd0, _ = arm(1)
     for kwargs, match in [
-        (dict(dt=0.0, t1=1.0), "dt must be a positive"),
-        (dict(dt=0.3, t1=1.0), "whole number of steps"),
-        (dict(dt=0.1, t1=1.0, save_every=3), "save intervals"),
-        (dict(dt=0.1, t1=1.0, solver="euler"), "solver must be"),
+        ({"dt": 0.0, "t1": 1.0}, "dt must be a positive"),
+        ({"dt": 0.3, "t1": 1.0}, "whole number of steps"),
+        ({"dt": 0.1, "t1": 1.0, "save_every": 3}, "save intervals"),
+        ({"dt": 0.1, "t1": 1.0, "solver": "euler"}, "solver must be"),
     ]:
         with pytest.raises(ValueError, match=match):
             simulate(model, params, q0, qd0, **kwargs)

@@ -2,13 +2,13 @@
 
 `scipy.signal.savgol_filter` (scipy comes with jax) with `mode="interp"`: interior samples
 use the centred filter, the first and last `window // 2` samples the polynomial fitted to
-the first (last) window.
+the first (last) window. `scipy.signal` is imported on first use: it takes 1.6 s, a third
+of `import jaxsoft`, which `simulate` and `montecarlo` never need.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import savgol_coeffs, savgol_filter
 
 
 def smoothing_window(dt, window_s):
@@ -25,6 +25,8 @@ def savgol(x, window, order, deriv=0, dt=1.0):
         raise ValueError(
             f"Savitzky-Golay: need an odd window > order {order} and <= {x.shape[0]} samples, got {window}"
         )
+    from scipy.signal import savgol_filter
+
     return savgol_filter(x, window, order, deriv=deriv, delta=dt, axis=0, mode="interp")
 
 
@@ -43,6 +45,8 @@ def estimate_noise(q, dt, window_s=0.05, order=4):
     order = min(order, window - 2)
     smooth = savgol(q, window, order, 0, dt)
     half = window // 2
+    from scipy.signal import savgol_coeffs
+
     centre = savgol_coeffs(window, order)[half]
     return np.std((q - smooth)[half:-half], axis=0) / np.sqrt(1.0 - centre)
 
