@@ -13,6 +13,7 @@ import pytest
 
 from jaxsoft.identify import selection
 from jaxsoft.identify.selection import (
+    AUTO,
     AUTO_HOLDOUT,
     apply_candidate,
     choose,
@@ -51,7 +52,7 @@ def test_a_candidate_is_its_models_in_the_canonical_order():
     assert parse_candidate("material + viscous") == ("viscous", "material")
     assert parse_candidate(("rayleigh",)) == ("rayleigh",)
     assert parse_candidates(["viscous", "viscous", "rayleigh"]) == [("viscous",), ("rayleigh",)]
-    assert parse_candidates("auto") == [("viscous",), ("rayleigh",), ("material",), ("rayleigh", "material")]
+    assert parse_candidates("auto") == [("viscous",), ("rayleigh",), ("rayleigh", "material")]
     for bad in ("", "viscous+", "kelvin"):
         with pytest.raises(ValueError, match="expected viscous, rayleigh, material or a sum"):
             parse_candidate(bad)
@@ -183,7 +184,7 @@ def test_without_a_holdout_the_candidates_are_scored_on_one_then_the_winner_refi
 
 def test_with_a_holdout_or_validation_logs_nothing_is_refitted(fits):
     chosen = select_damping(["log"], "auto", free=("kb",), holdout=0.3)
-    assert [c[1] for c in fits] == [0.3] * 4 and chosen.chosen == "rayleigh" and chosen.holdout == 0.3
+    assert [c[1] for c in fits] == [0.3] * len(AUTO) and chosen.chosen == "rayleigh" and chosen.holdout == 0.3
     assert "refitted" not in chosen.reason
     fits.clear()
     select_damping(["log"], "viscous,material", free=("kb",), validate=["other"])

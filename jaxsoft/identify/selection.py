@@ -4,6 +4,14 @@ A candidate names the dissipation models it sums (docs/dissipation.md): `viscous
 `damping`), `rayleigh` (`rayleigh M qd`), `material` (Kelvin-Voigt `loss_time`), or a sum
 such as `rayleigh+material`. Its fit frees those fields and holds the other dissipation
 fields at 0 (or at values the user fixed). `auto` stands for `AUTO`.
+
+`AUTO` leaves out `material` alone: in the PCC model its damping matrix is diagonal,
+`diag(loss_time * [ke, kb d])`, the joint viscous damping with each coefficient tied to its
+own spring (and the bending ones scaled by the length, nearly constant). It fits what
+`viscous` fits: on the five Cosserat logs, chi^2/dof within 1 % of viscous's and the
+hold-out score within 4e-4 (`benchmarks/results/cross_prediction.json`, 2026-12-21), while
+it was the slowest candidate (58-76 s of each log's 187-228 s). `rayleigh+material` holds it
+too (rayleigh 0). Name it (`--damping viscous,material`) to fit it anyway.
 """
 
 from __future__ import annotations
@@ -17,7 +25,7 @@ import numpy as np
 from jaxsoft.params import _FIELDS, DISSIPATION, Params
 
 MODELS = {"viscous": "damping", "rayleigh": "rayleigh", "material": "loss_time"}
-AUTO = ("viscous", "rayleigh", "material", "rayleigh+material")
+AUTO = ("viscous", "rayleigh", "rayleigh+material")
 AUTO_HOLDOUT = 0.25  # hold-out fraction when neither a hold-out nor validation logs are given
 
 
