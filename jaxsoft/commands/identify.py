@@ -15,8 +15,8 @@ from jaxsoft.commands.identify_experiment import is_experiment, run_experiment
 from jaxsoft.config import FIELDS, NON_NEGATIVE, POSITIVE, field_spec
 from jaxsoft.identify.observation_unknowns import CALIBRATION_FIELDS, CHANNEL_FIELDS
 from jaxsoft.identify.parameterization import FITTABLE
+from jaxsoft.identify.selection import AUTO, label, parse_candidate
 from jaxsoft.identify.selection import MODELS as DAMPING_MODELS
-from jaxsoft.identify.selection import label, parse_candidate
 from jaxsoft.outputs import check_output_folder
 from jaxsoft.schema import (
     Choice,
@@ -200,7 +200,8 @@ def register(subparsers):
     parser.add_argument(
         "--damping",
         help="dissipation models, comma-separated, fitted side by side and picked by hold-out error: "
-        "viscous, rayleigh, material, sums such as rayleigh+material, or auto (docs/dissipation.md)",
+        "viscous, rayleigh, material, sums such as rayleigh+material, or auto "
+        f"({','.join(AUTO)}; docs/dissipation.md)",
     )
     parser.add_argument("--out", help="output folder (default: <first log stem>_identify)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
