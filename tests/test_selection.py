@@ -194,6 +194,16 @@ def test_with_a_holdout_or_validation_logs_nothing_is_refitted(fits):
     ]
 
 
+def test_auto_says_which_candidates_it_fits_and_why_not_material(fits):
+    said = []
+    select_damping(["log"], "auto", free=("kb",), holdout=0.3, progress=said.append)
+    assert [c[0] for c in fits] == ["viscous", "rayleigh", "rayleigh+material"]
+    assert said[0].startswith("damping auto: viscous, rayleigh, rayleigh+material (material alone is left out")
+    said.clear()
+    select_damping(["log"], "viscous,material", free=("kb",), holdout=0.3, progress=said.append)
+    assert not any(line.startswith("damping auto") for line in said)
+
+
 def test_fit_or_select_fits_once_for_one_candidate(fits):
     result, chosen = fit_or_select(["log"], "viscous", free=("kb",))
     assert chosen is None and [(c[0], c[1]) for c in fits] == [("viscous", 0.0)]

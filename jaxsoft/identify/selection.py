@@ -47,13 +47,19 @@ def parse_candidates(specs):
     items = specs.split(",") if isinstance(specs, str) else list(specs)
     out = []
     for item in items:
-        for spec in AUTO if item == "auto" or (isinstance(item, str) and item.strip() == "auto") else [item]:
+        for spec in AUTO if names_auto([item]) else [item]:
             candidate = parse_candidate(spec)
             if candidate not in out:
                 out.append(candidate)
     if not out:
         raise ValueError("damping: no candidate given")
     return out
+
+
+def names_auto(specs):
+    """Whether a candidate list (as for `parse_candidates`) asks for `auto`."""
+    items = specs.split(",") if isinstance(specs, str) else list(specs)
+    return any(isinstance(item, str) and item.strip() == "auto" for item in items)
 
 
 def label(candidate):
@@ -213,6 +219,11 @@ def select_damping(
     if not holdout and not validate:
         scoring = AUTO_HOLDOUT
         say(f"damping selection: holding out the last {AUTO_HOLDOUT:.0%} of each log to score the candidates")
+    if names_auto(candidates):
+        say(
+            f"damping auto: {', '.join(AUTO)} (material alone is left out: a diagonal damping like "
+            "viscous, it fits what viscous fits; name it to fit it)"
+        )
     common = dict(free=free, fixed=fixed, validate=validate, progress=say, **fit_kwargs)
     results, rows = {}, []
     for candidate in parse_candidates(candidates):
