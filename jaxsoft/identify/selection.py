@@ -222,7 +222,7 @@ def select_damping(
     if names_auto(candidates):
         say(
             f"damping auto: {', '.join(AUTO)} (material alone is left out: a diagonal damping like "
-            "viscous, it fits what viscous fits; name it to fit it)"
+            "viscous, it fitted what viscous fitted on every Cosserat log; name it to fit it)"
         )
     common = dict(free=free, fixed=fixed, validate=validate, progress=say, **fit_kwargs)
     results, rows = {}, []
