@@ -10,8 +10,9 @@ fields at 0 (or at values the user fixed). `auto` stands for `AUTO`.
 own spring (and the bending ones scaled by the length, nearly constant). It fitted what
 `viscous` fitted on the five Cosserat logs: chi^2/dof within 1 % of viscous's and the
 hold-out score within 4e-4 (`benchmarks/results/cross_prediction.json`, 2026-12-21), while
-it was the slowest or second slowest candidate (58-76 s of each log's 187-228 s). `rayleigh+material` holds it
-too (rayleigh 0). Name it (`--damping viscous,material`) to fit it anyway.
+it was the slowest or second slowest candidate (58-76 s of each log's 187-228 s).
+`rayleigh+material` holds it too (rayleigh 0). Name it (`--damping viscous,material`) to fit
+it anyway.
 """
 
 from __future__ import annotations
