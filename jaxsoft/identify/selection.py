@@ -45,10 +45,9 @@ def parse_candidate(spec):
 def parse_candidates(specs):
     """A list of candidates from `"viscous,rayleigh,auto"` or a list of names (`auto`
     expands to `AUTO`), duplicates dropped, order kept."""
-    items = specs.split(",") if isinstance(specs, str) else list(specs)
     out = []
-    for item in items:
-        for spec in AUTO if names_auto([item]) else [item]:
+    for item in _items(specs):
+        for spec in AUTO if _is_auto(item) else [item]:
             candidate = parse_candidate(spec)
             if candidate not in out:
                 out.append(candidate)
@@ -59,8 +58,15 @@ def parse_candidates(specs):
 
 def names_auto(specs):
     """Whether a candidate list (as for `parse_candidates`) asks for `auto`."""
-    items = specs.split(",") if isinstance(specs, str) else list(specs)
-    return any(isinstance(item, str) and item.strip() == "auto" for item in items)
+    return any(_is_auto(item) for item in _items(specs))
+
+
+def _items(specs):
+    return specs.split(",") if isinstance(specs, str) else list(specs)
+
+
+def _is_auto(item):
+    return isinstance(item, str) and item.strip() == "auto"
 
 
 def label(candidate):
