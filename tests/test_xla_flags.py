@@ -29,6 +29,18 @@ def test_opt_in_adds_the_small_loop_threshold_and_keeps_other_flags():
     assert "--xla_force_host_platform_device_count=2" in flags and OPTION in flags
 
 
+def test_import_leaves_scipy_signal_until_a_log_is_smoothed():
+    """`import jaxsoft` does not import `scipy.signal` (1.6 s of 4.8 s, `python -X importtime -c
+    "import jaxsoft"`, 2026-12-21): only the Savitzky-Golay smoothing needs it."""
+    script = (
+        "import sys, numpy as np, jaxsoft; before = 'scipy.signal' in sys.modules; "
+        "from jaxsoft.identify.smoothing import savgol; savgol(np.zeros((9, 1)), 7, 2); "
+        "print(before, 'scipy.signal' in sys.modules)"
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert result.stdout.split() == ["False", "True"]
+
+
 DEVICES = (
     "import os, jax; from jaxsoft.xla_flags import use_one_cpu_device_per_core as split; "
     "first = split(); import jax.numpy as jnp; jnp.zeros(1).block_until_ready(); "
