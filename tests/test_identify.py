@@ -5,6 +5,7 @@ rollout serves every test in the file; `data/make_synthetic.py` and the bundled 
 exercise three sections (see identify/README.md and benchmarks/bench_identify.py).
 """
 
+import dataclasses
 import json
 
 import jax
@@ -17,6 +18,7 @@ from jaxsoft.cli import main
 from jaxsoft.identify import fit
 from jaxsoft.identify.equation_error import initialize
 from jaxsoft.identify.parameterization import FreeSet
+from jaxsoft.identify.segments import make_segments
 from jaxsoft.io import Log, write_log
 
 MODEL = PCC(1)
@@ -95,6 +97,37 @@ def test_intervals_cover_truth_in_at_least_16_of_20_seeds(clean):
             )
             hits[name] += int(np.all(inside))
     assert min(hits.values()) >= 16, hits
+
+
+def test_a_fit_starts_from_an_earlier_fit_of_the_same_arm(clean):
+    """`init=FitResult`: its estimate of the fields both fits free, its fitted states where it
+    had the same segment (here the first 70 %), equation error and smoothed data elsewhere."""
+    from jaxsoft.identify.fit import earlier_states
+
+    log = noisy(clean, 3)
+    first = fit(
+        log, model=MODEL, free=("kb", "ke"), fixed={"rest_length": 0.35}, holdout=0.3, open_loop=False
+    )
+    again = fit(log, model=MODEL, init=first, fixed={"rest_length": 0.35}, open_loop=False, max_iter=1)
+    for name in ("kb", "ke"):
+        np.testing.assert_array_equal(getattr(again.init, name), getattr(first.params, name))
+    # damping: not fitted before, so the equation error's estimate (within 50 % of the truth)
+    np.testing.assert_allclose(again.init.damping, TRUE.damping, rtol=0.5)
+    states = earlier_states(again.problem, first)
+    kept = len(first.problem.segments.start)
+    assert 0 < kept < len(again.problem.segments.start)
+    np.testing.assert_array_equal(states[:kept], first.variables.states)
+    np.testing.assert_array_equal(states[kept:], again.problem.segments.y0[kept:])
+    assert not np.array_equal(first.variables.states, first.problem.segments.y0)
+    elsewhere = make_segments([noisy(clean, 4)], again.problem.segments.length, [np.ones(2)])
+    unmatched = earlier_states(dataclasses.replace(again.problem, segments=elsewhere), first)
+    np.testing.assert_array_equal(unmatched, elsewhere.y0)  # another noise draw: no state carried
+    two = Params(
+        mass=[0.4, 0.4], kb=[2.0, 2.0], ke=[600.0, 600.0], rest_length=[0.35, 0.35], damping=[1.0] * 4
+    )
+    two_sections = dataclasses.replace(first, params=two)
+    with pytest.raises(ValueError, match=r"earlier fit's kb has shape \(2,\), this arm's \(1,\)"):
+        fit(log, model=MODEL, init=two_sections, open_loop=False)
 
 
 def test_mismatched_model_converges_and_reports_misfit():

@@ -170,6 +170,8 @@ def test_without_a_holdout_the_candidates_are_scored_on_one_then_the_winner_refi
     assert all(c[2]["free"] == ("kb",) and c[2]["max_iter"] == 7 for c in fits)
     assert chosen.chosen == "rayleigh" and chosen.holdout == AUTO_HOLDOUT
     assert chosen.result.metrics["cost"] == 3  # the refit, not the scored fit
+    assert "init" not in fits[0][2] and "init" not in fits[1][2]
+    assert fits[2][2]["init"].metrics["cost"] == 2  # the refit starts from the scored rayleigh fit
     assert chosen.reason.endswith("; then refitted on the whole logs (the scores held out the last 25%)")
     assert said[0] == "damping selection: holding out the last 25% of each log to score the candidates"
     done = [line for line in said if " done: " in line]
@@ -180,6 +182,12 @@ def test_without_a_holdout_the_candidates_are_scored_on_one_then_the_winner_refi
     assert len(done) == 2 and said.index(done[0]) < said.index("damping candidate rayleigh")
     assert "damping rayleigh chosen (lowest hold-out NRMSE* 0.2000" in said[-1]
     assert [row["damping"] for row in chosen.rows] == ["viscous", "rayleigh"]
+
+
+def test_the_candidates_start_from_a_given_init_and_the_refit_from_its_estimate(fits):
+    select_damping(["log"], "viscous,rayleigh", free=("kb",), init={"kb": 2.0})
+    assert [c[2]["init"] for c in fits[:2]] == [{"kb": 2.0}] * 2
+    assert fits[2][2]["init"].metrics["cost"] == 2
 
 
 def test_with_a_holdout_or_validation_logs_nothing_is_refitted(fits):

@@ -165,7 +165,11 @@ def fit(
     - `free`: names of fitted `Params` fields (`kb`, `ke`, `rest_length`, `damping`,
       `mass`); all entries of each field are fitted, in log-space (positive).
     - `fixed`: `Params` or dict of the known values (default: sidecar mass and gravity).
-    - `init`: `Params` or dict: start here instead of the equation-error estimate.
+    - `init`: `Params` or dict: start here instead of the equation-error estimate; or an
+      earlier `FitResult` of the same arm: start from its estimate of the fields both fits
+      free and from its fitted segment states where it had a segment at the same sample of
+      the same log (the equation error gives the other free fields, the smoothed data the
+      other states).
     - `bounds`: `{name: (low, high)}`; `priors`: `{name: (mean, std)}` (Gaussian, physical units).
     - `noise_std`: `(2N,)` measurement noise used as channel weights; default: the sidecar's
       `measurement_noise`, else estimated from the data.
@@ -216,12 +220,14 @@ def fit(
         free, fixed = selection.apply_candidate(selection.parse_candidate(damping), free, fixed)
         bounds, priors = (selection.only_free(table, free) for table in (bounds, priors))
     logs = as_logs(logs)
-    checks = [w for log in logs for w in check_log(log, _given_rest_length(fixed, init))]
+    given = estimated_fields(init) if isinstance(init, FitResult) else init
+    checks = [w for log in logs for w in check_log(log, _given_rest_length(fixed, given))]
     problem = make_problem(
         logs, model=model, free=free, fixed=fixed, bounds=bounds, priors=priors, noise_std=noise_std,
         segment_s=segment_s, free_states=free_states, holdout=holdout, window_s=window_s, robust=robust,
         robust_scale=robust_scale, n_sub=1,
     )  # fmt: skip
+    carried = carried_fields(problem, init)
     noise = noise_levels(logs, noise_std, window_s)
     predictions = prediction_plan(logs, noise, holdout, open_loop, validate, noise_std, window_s)
     spread, place = spread_over_devices(problem.segments)
@@ -233,7 +239,7 @@ def fit(
             ahead, spread, jacobian, start_vars, spread.segments.y0, [p[1] for p in predictions],
             window_s, initial,
         )  # fmt: skip
-        start, start_warnings = starting_point(problem, logs, init, window_s)
+        start, start_warnings = starting_point(problem, logs, init, window_s, carried)
         timings["initializer"] = time.perf_counter() - begin
         ahead.wait("probe")
 
@@ -258,7 +264,8 @@ def fit(
         say(
             f"output error ({solver}): {problem.segments.count} segments of {problem.segments.length} samples"
         )
-        refined = refine(problem, problem.variables(start.params), logs, solve, omega_dt, say)
+        theta = problem.variables(start.params, earlier_states(problem, init))
+        refined = refine(problem, theta, logs, solve, omega_dt, say)
         timings["output_error"] = time.perf_counter() - begin - timings["initializer"]
         stats, n_residuals = estimate_uncertainty(refined)
         params = refined.problem.params(refined.solution.variables)
@@ -345,10 +352,37 @@ def _given_rest_length(fixed, init):
     return None
 
 
-def starting_point(problem, logs, init, window_s):
+def estimated_fields(result):
+    """`{field: value}`: what an earlier `FitResult` estimated (its free fields)."""
+    return {name: getattr(result.params, name) for name in result.free.names}
+
+
+def carried_fields(problem, init):
+    """`{field: value}`: for an earlier `FitResult` as `init`, its estimate of the fields
+    `problem` frees too (None for any other `init`); raises for a fit of another arm."""
+    if not isinstance(init, FitResult):
+        return None
+    carried = {name: value for name, value in estimated_fields(init).items() if name in problem.free.names}
+    for name, value in carried.items():
+        if np.shape(value) != np.shape(getattr(problem.base, name)):
+            raise ValueError(
+                f"init: the earlier fit's {name} has shape {np.shape(value)}, this arm's "
+                f"{np.shape(getattr(problem.base, name))}: start a fit from a fit of the same arm"
+            )
+    return carried
+
+
+def starting_point(problem, logs, init, window_s, carried=None):
     """`(InitialEstimate, warnings)`: the equation-error estimate, or `init` (then the
-    estimate's diagnostics are None), with the free fields clipped into the bounds."""
-    if init is None:
+    estimate's diagnostics are None), with the free fields clipped into the bounds.
+    `carried` (`carried_fields`, from an earlier fit): these fields, the equation error the others."""
+    if carried is not None:
+        if set(problem.free.names) <= set(carried):
+            start = equation_error.InitialEstimate(problem.base, None, None, None, None, [])
+        else:
+            start = equation_error.initialize(problem.model, logs, problem.free, problem.base, window_s)
+        start = dataclasses.replace(start, params=start.params.replace(**carried))
+    elif init is None:
         start = equation_error.initialize(problem.model, logs, problem.free, problem.base, window_s)
     else:
         given = as_params(init, problem.base)
@@ -357,6 +391,24 @@ def starting_point(problem, logs, init, window_s):
     theta = np.clip(problem.free.pack(start.params), np.asarray(problem.lower), np.asarray(problem.upper))
     start = dataclasses.replace(start, params=problem.free.unpack(theta, problem.base))
     return start, list(start.warnings)
+
+
+def earlier_states(problem, init):
+    """Segment initial states `(S, 4N)` to start from: with free states and an earlier
+    `FitResult` as `init` that fitted them, its state for each segment that starts at the
+    same sample of the same log (the same measured sample there); else, and for the other
+    segments, the smoothed data's (`problem.segments.y0`)."""
+    states = np.array(problem.segments.y0)
+    if not (isinstance(init, FitResult) and problem.free_states and init.problem.free_states):
+        return states
+    earlier = init.problem.segments
+    where = {key: i for i, key in enumerate(zip(earlier.log_index, earlier.start))}
+    fitted = np.asarray(init.variables.states)
+    for j, key in enumerate(zip(problem.segments.log_index, problem.segments.start)):
+        i = where.get(key)
+        if i is not None and np.array_equal(earlier.q[i, 0], problem.segments.q[j, 0]):
+            states[j] = fitted[i]
+    return states
 
 
 def substep_counter(problem, logs, omega_dt):

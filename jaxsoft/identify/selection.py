@@ -216,7 +216,8 @@ def select_damping(
     **Arguments:** `logs` as for `fit`; `candidates`: a spec such as `"auto"` or
     `"viscous,rayleigh+material"`, or a list; `free`, `fixed`: as for `fit` (the dissipation
     fields are set per candidate); `holdout`, `validate`: the data predicted to score the
-    candidates (neither given: `AUTO_HOLDOUT` of each log is held out); `progress(message)`;
+    candidates (neither given: `AUTO_HOLDOUT` of each log is held out, then the chosen
+    candidate is refitted on the whole logs, starting from its estimate); `progress(message)`;
     further keyword arguments go to `fit`. **Returns:** a `Selection`.
     """
     from jaxsoft.identify.fit import fit
@@ -242,8 +243,8 @@ def select_damping(
         say(f"damping candidate {name} done: {outcome(rows[-1])}")
     chosen, reason = choose(rows)
     if scoring != holdout:
-        say(f"damping {chosen} chosen ({reason}): refitting it on the whole logs")
-        results[chosen] = fit(logs, damping=chosen, holdout=holdout, **common)
+        say(f"damping {chosen} chosen ({reason}): refitting it on the whole logs, from its estimate")
+        results[chosen] = fit(logs, damping=chosen, holdout=holdout, **(common | {"init": results[chosen]}))
         reason += f"; then refitted on the whole logs (the scores held out the last {scoring:.0%})"
     return Selection(results, rows, chosen, reason, scoring)
 
