@@ -388,6 +388,20 @@ def test_a_mode_faster_than_the_samples_resolve_needs_only_a_stable_substep():
     assert output_error.substeps(PCC(1), material, [log])[0] == aliased > 11
 
 
+def test_the_stability_bound_keeps_a_margin_inside_rk4s_stability_region():
+    """RK4's amplification `1 + z + z^2/2 + z^3/6 + z^4/24` has modulus <= 1 for every `z`
+    of the left half plane with `|z| <= 2.61`, not at 2.62 (near 123 degrees); the sub-step
+    rule's `STABLE_RATE_H` stays more than 25 % below that, for states the probes miss."""
+    angles = np.exp(1j * np.radians(np.linspace(90.0, 180.0, 3601)))
+
+    def worst(radius):
+        z = radius * angles
+        return np.max(np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24))
+
+    assert worst(2.61) <= 1.0 < worst(2.62)
+    assert 1.25 * output_error.STABLE_RATE_H < 2.61
+
+
 def test_kelvin_voigt_count_holds_a_ringing_aliased_mode_to_its_accuracy():
     """A lightly damped axial mode (2.1e3 rad/s, loss time 0.1 ms) above the Nyquist rate
     of 100 Hz samples, excited by a force step: the open loop with the count `substeps_at`

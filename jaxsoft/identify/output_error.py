@@ -21,7 +21,9 @@ from jaxsoft.inputs import SampledInputs
 from jaxsoft.integrate import OK, Status, rollout
 from jaxsoft.models.analysis import natural_frequencies_and_rate
 
-# RK4 is stable for |lambda h| below about 2.8 (2.785 on the negative real axis).
+# RK4 is stable for |lambda h| below 2.61 in every direction of the left half plane (the
+# narrowest, near 123 degrees from the positive real axis; 2.785 on the negative real axis,
+# 2.83 on the imaginary one): 2 leaves a margin of 30 % for states the probes miss.
 STABLE_RATE_H = 2.0
 # With Kelvin-Voigt loss times, the modes above the Nyquist rate are integrated to
 # `omega h <= ALIASED_OMEGA_FACTOR omega_dt` (see `substeps_at`).

@@ -30,7 +30,8 @@ def natural_frequencies_and_rate(model, params, q):
     `M^{-1} K`, damping ignored), and the largest |eigenvalue| (1/s) of the dynamics
     linearised at rest there with damping, `x' = [[0, I], [-M^-1 K, -M^-1 D]] x`. Without
     damping `rate` is the fastest frequency; a heavily damped light joint makes it larger,
-    and RK4 is stable only for `rate dt` below about 2.8."""
+    and RK4 is stable for every `rate dt` below 2.61 (the narrowest direction of its stability
+    region; 2.785 on the negative real axis), beyond it only in some directions."""
     n = q.shape[0]
     M = model.mass_matrix(params, q)
     K = stiffness_matrix(model, params, q)
