@@ -130,6 +130,24 @@ def test_a_fit_starts_from_an_earlier_fit_of_the_same_arm(clean):
         fit(log, model=MODEL, init=two_sections, open_loop=False)
 
 
+def test_a_partial_init_starts_the_other_free_fields_from_the_equation_error(clean):
+    """`init={"kb": 2.0}` (the truth) with ke, rest length and damping free too: kb as given,
+    the others from the equation error made with kb held there (not `base`'s placeholders)."""
+    from jaxsoft.identify.fit import starting_point
+    from jaxsoft.identify.problem import make_problem
+
+    log = noisy(clean, 0)
+    free = ("kb", "ke", "rest_length", "damping")
+    problem = make_problem([log], model=MODEL, free=free)
+    start, _ = starting_point(problem, [log], {"kb": 2.0}, 0.05)
+    np.testing.assert_allclose(start.params.kb, [2.0], rtol=1e-12)
+    held = initialize(MODEL, [log], FreeSet(free[1:], 1), problem.base.replace(kb=2.0))
+    for name in free[1:]:
+        np.testing.assert_allclose(getattr(start.params, name), getattr(held.params, name), rtol=1e-12)
+    np.testing.assert_allclose(start.params.ke, TRUE.ke, rtol=0.05)
+    assert abs(float(problem.base.ke[0]) / TRUE.ke - 1) > 0.5  # the placeholder is far from it
+
+
 def test_mismatched_model_converges_and_reports_misfit():
     """Data with an unmodelled hardening bending law, fitted with PCC from the equation-error start."""
     t, q, tau = clean_log(hidden_stiffening=0.02)

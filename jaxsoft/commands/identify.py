@@ -128,7 +128,9 @@ SCHEMA = Table(
                       choices=FITTABLE + CHANNEL_FIELDS + CALIBRATION_FIELDS, what="Params fields",
                       default=DEFAULT_FREE),
         "fixed": _fields_table("known values (default: sidecar section_mass_kg, gravity_m_s2), SI units"),
-        "init": _fields_table("start here instead of the equation-error estimate, SI units"),
+        "init": _fields_table(
+            "start here instead of the equation-error estimate, SI units (free fields left out: from it)"
+        ),
         "bounds": _pairs_table("name = [low, high] on free fields, SI units", NON_NEGATIVE, POSITIVE,
                                ("low", "high"), (_low_below_high,)),
         "priors": _pairs_table("name = [mean, std]: a Gaussian prior on a free field's physical value",

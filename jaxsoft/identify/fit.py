@@ -28,7 +28,7 @@ from jaxsoft.identify.problem import (
 )  # fmt: skip
 from jaxsoft.identify.segments import spread_over_devices
 from jaxsoft.io import Log
-from jaxsoft.params import Params
+from jaxsoft.params import _FIELDS, Params
 from jaxsoft.plausibility import check_log
 
 SOLVERS = ("lm", "optax")
@@ -165,11 +165,11 @@ def fit(
     - `free`: names of fitted `Params` fields (`kb`, `ke`, `rest_length`, `damping`,
       `mass`); all entries of each field are fitted, in log-space (positive).
     - `fixed`: `Params` or dict of the known values (default: sidecar mass and gravity).
-    - `init`: `Params` or dict: start here instead of the equation-error estimate; or an
-      earlier `FitResult` of the same arm: start from its estimate of the fields both fits
-      free and from its fitted segment states where it had a segment at the same sample of
-      the same log (the equation error gives the other free fields, the smoothed data the
-      other states).
+    - `init`: where to start instead of the equation-error estimate: `Params`, a dict of
+      fields, or an earlier `FitResult` of the same arm (its estimate of the fields both fits
+      free, and its fitted segment states where it had a segment at the same sample of the
+      same log; the smoothed data give the other states). The free fields `init` leaves out
+      start from the equation-error estimate, made with the given ones held.
     - `bounds`: `{name: (low, high)}`; `priors`: `{name: (mean, std)}` (Gaussian, physical units).
     - `noise_std`: `(2N,)` measurement noise used as channel weights; default: the sidecar's
       `measurement_noise`, else estimated from the data.
@@ -227,7 +227,6 @@ def fit(
         segment_s=segment_s, free_states=free_states, holdout=holdout, window_s=window_s, robust=robust,
         robust_scale=robust_scale, n_sub=1,
     )  # fmt: skip
-    carried = carried_fields(problem, init)
     noise = noise_levels(logs, noise_std, window_s)
     predictions = prediction_plan(logs, noise, holdout, open_loop, validate, noise_std, window_s)
     spread, place = spread_over_devices(problem.segments)
@@ -239,7 +238,7 @@ def fit(
             ahead, spread, jacobian, start_vars, spread.segments.y0, [p[1] for p in predictions],
             window_s, initial,
         )  # fmt: skip
-        start, start_warnings = starting_point(problem, logs, init, window_s, carried)
+        start, start_warnings = starting_point(problem, logs, init, window_s)
         timings["initializer"] = time.perf_counter() - begin
         ahead.wait("probe")
 
@@ -357,37 +356,42 @@ def estimated_fields(result):
     return {name: getattr(result.params, name) for name in result.free.names}
 
 
-def carried_fields(problem, init):
-    """`{field: value}`: for an earlier `FitResult` as `init`, its estimate of the fields
-    `problem` frees too (None for any other `init`); raises for a fit of another arm."""
-    if not isinstance(init, FitResult):
-        return None
-    carried = {name: value for name, value in estimated_fields(init).items() if name in problem.free.names}
+def given_start(problem, init):
+    """`{field: value}`: the free fields of `problem` that `init` gives a start for: all of a
+    `Params`, a dict's keys (scalars broadcast), an earlier `FitResult`'s estimate of the fields
+    it freed too (none for None); raises for unknown names or another arm's shapes."""
+    if init is None:
+        return {}
+    if isinstance(init, FitResult):
+        given, whose = estimated_fields(init), "the earlier fit's"
+    elif isinstance(init, Params):
+        given, whose = {name: getattr(init, name) for name in _FIELDS}, "the given"
+    else:
+        params = as_params(init, problem.base)  # a dict: its names checked, scalars broadcast
+        given, whose = {name: getattr(params, name) for name in init}, "the given"
+    carried = {name: given[name] for name in problem.free.names if name in given}
     for name, value in carried.items():
         if np.shape(value) != np.shape(getattr(problem.base, name)):
             raise ValueError(
-                f"init: the earlier fit's {name} has shape {np.shape(value)}, this arm's "
-                f"{np.shape(getattr(problem.base, name))}: start a fit from a fit of the same arm"
+                f"init: {whose} {name} has shape {np.shape(value)}, this arm's "
+                f"{np.shape(getattr(problem.base, name))}: start from values for the same arm"
             )
     return carried
 
 
-def starting_point(problem, logs, init, window_s, carried=None):
-    """`(InitialEstimate, warnings)`: the equation-error estimate, or `init` (then the
-    estimate's diagnostics are None), with the free fields clipped into the bounds.
-    `carried` (`carried_fields`, from an earlier fit): these fields, the equation error the others."""
-    if carried is not None:
-        if set(problem.free.names) <= set(carried):
-            start = equation_error.InitialEstimate(problem.base, None, None, None, None, [])
-        else:
-            start = equation_error.initialize(problem.model, logs, problem.free, problem.base, window_s)
-        start = dataclasses.replace(start, params=start.params.replace(**carried))
-    elif init is None:
-        start = equation_error.initialize(problem.model, logs, problem.free, problem.base, window_s)
+def starting_point(problem, logs, init, window_s):
+    """`(InitialEstimate, warnings)`: the free fields `init` gives (`given_start`), and the
+    equation-error estimate of the others with those held at their given values, all clipped
+    into the bounds; without the equation error (`init` gives every free field) the estimate's
+    diagnostics are None."""
+    carried = given_start(problem, init)
+    base = problem.base.replace(**carried)
+    missing = tuple(name for name in problem.free.names if name not in carried)
+    if missing:
+        free = FreeSet(missing, problem.free.n_sections)
+        start = equation_error.initialize(problem.model, logs, free, base, window_s)
     else:
-        given = as_params(init, problem.base)
-        params = problem.base.replace(**{name: getattr(given, name) for name in problem.free.names})
-        start = equation_error.InitialEstimate(params, None, None, None, None, [])
+        start = equation_error.InitialEstimate(base, None, None, None, None, [])
     theta = np.clip(problem.free.pack(start.params), np.asarray(problem.lower), np.asarray(problem.upper))
     start = dataclasses.replace(start, params=problem.free.unpack(theta, problem.base))
     return start, list(start.warnings)
