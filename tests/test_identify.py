@@ -148,6 +148,29 @@ def test_a_partial_init_starts_the_other_free_fields_from_the_equation_error(cle
     assert abs(float(problem.base.ke[0]) / TRUE.ke - 1) > 0.5  # the placeholder is far from it
 
 
+def test_cli_init_starts_from_the_fields_an_earlier_fit_fitted(tmp_path, clean, capsys):
+    """`--init params.json`: the fields its `free` list names (kb, at the truth) start there;
+    ke, which it holds but did not fit, starts from the equation error (near the truth)."""
+    log = noisy(clean, 8)
+    write_log(tmp_path / "arm.csv", log.t, log.q, log.tau, metadata=log.meta)
+    earlier = {"model": "PCC", "n_sections": 1, "free": ["kb[1]"], "mass": [0.4], "kb": [2.0], "ke": [60.0],
+               "rest_length": [0.35], "damping": [1.0, 0.05], "gravity": 9.81}  # fmt: skip
+    (tmp_path / "params.json").write_text(json.dumps(earlier))
+    job = tmp_path / "job.toml"
+    job.write_text('free = ["kb", "ke", "rest_length", "damping"]\n[init]\nkb = 9.0\n[fit]\nmax_iter = 1\n')
+    out = tmp_path / "run"
+    args = ["identify", str(tmp_path / "arm.csv"), "--config", str(job), "--out", str(out), "--no-plots"]
+    assert main([*args, "--init", str(tmp_path / "params.json")]) == 0
+    start = json.loads((out / "metrics.json").read_text())["initial_estimate"]
+    assert start["kb"] == [2.0]  # over the job's [init]
+    np.testing.assert_allclose(start["ke"], TRUE.ke, rtol=0.05)
+    two = earlier | {"n_sections": 2, "mass": [0.4] * 2, "kb": [2.0] * 2, "ke": [60.0] * 2,
+                     "rest_length": [0.35] * 2, "damping": [1.0] * 4}  # fmt: skip
+    (tmp_path / "two.json").write_text(json.dumps(two))
+    assert main([*args, "--force", "--init", str(tmp_path / "two.json")]) != 0
+    assert "two.json is a fit of 2 sections" in capsys.readouterr().err
+
+
 def test_mismatched_model_converges_and_reports_misfit():
     """Data with an unmodelled hardening bending law, fitted with PCC from the equation-error start."""
     t, q, tau = clean_log(hidden_stiffening=0.02)

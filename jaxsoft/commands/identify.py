@@ -205,6 +205,12 @@ def register(subparsers):
         "viscous, rayleigh, material, sums such as rayleigh+material, or auto "
         f"({','.join(AUTO)}; docs/dissipation.md)",
     )
+    parser.add_argument(
+        "--init",
+        metavar="PARAMS",
+        help="start from an earlier fit's params.json: the fields it fitted (its free list) for those this "
+        "fit frees, over the job's [init]; the equation error starts the others",
+    )
     parser.add_argument("--out", help="output folder (default: <first log stem>_identify)")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs in --out")
@@ -246,6 +252,8 @@ def load_job(path, args=None):
             cli["fit"].keys[key].check(value, f"--{key}", {})
         if fit_options and isinstance(raw.get("fit", {}), dict):
             options["fit"] = raw.get("fit", {}) | fit_options
+        if getattr(args, "init", None) and isinstance(raw.get("init", {}), dict):
+            options["init"] = raw.get("init", {}) | fitted_fields(args.init)
     job = check(raw | options, SCHEMA, where)
     job["raw"] = raw | options
     base = Path(path).parent if path else Path(".")
@@ -257,6 +265,19 @@ def load_job(path, args=None):
         job[sidecars] = [resolve(side) for _, side in job[key]]
         job[key] = [resolve(p) for p, _ in job[key]]
     return job
+
+
+def fitted_fields(path):
+    """`{field: values}` of a fit's params.json: the `Params` fields its `free` list names
+    (all fittable fields it holds if it has none), for `--init`."""
+    import json
+
+    from jaxsoft.identify.report import load_params
+
+    _, params = load_params(path)  # checks the file
+    labels = json.loads(Path(path).read_text()).get("free")
+    names = FITTABLE if labels is None else {label.split("[")[0] for label in labels}
+    return {name: np.asarray(getattr(params, name)).tolist() for name in FITTABLE if name in names}
 
 
 def check_job_shapes(job, logs, where):
@@ -284,7 +305,7 @@ def run(args) -> int:
 
     use_one_cpu_device_per_core()  # the fit's rollouts are spread over the devices
     jax.config.update("jax_enable_x64", True)
-    from jaxsoft.identify.report import write_outputs
+    from jaxsoft.identify.report import load_params, write_outputs
     from jaxsoft.identify.selection import fit_or_select
     from jaxsoft.io import load_logs, write_json
     from jaxsoft.models import PCC, Paper2007
@@ -303,6 +324,12 @@ def run(args) -> int:
             args, job, paths, sidecars, lambda n: check(job["raw"], SCHEMA, where, {"N": n})
         )
     logs = load_logs(paths, sidecars=sidecars)
+    if args.init:
+        earlier, _ = load_params(args.init)
+        if earlier.n_sections != logs[0].n_sections:
+            raise ValueError(
+                f"--init {args.init} is a fit of {earlier.n_sections} sections, {paths[0]} has {logs[0].n_sections}"
+            )
     extra = [name for name in job["free"] if name not in FITTABLE]
     if extra:
         raise ValueError(
