@@ -227,6 +227,7 @@ def fit(
         segment_s=segment_s, free_states=free_states, holdout=holdout, window_s=window_s, robust=robust,
         robust_scale=robust_scale, n_sub=1,
     )  # fmt: skip
+    given_start(problem, init)  # a bad init raises here, before any program compiles
     noise = noise_levels(logs, noise_std, window_s)
     predictions = prediction_plan(logs, noise, holdout, open_loop, validate, noise_std, window_s)
     spread, place = spread_over_devices(problem.segments)
