@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
 import sys
 from pathlib import Path
 
@@ -270,8 +271,6 @@ def load_job(path, args=None):
 def fitted_fields(path):
     """`{field: values}` of a fit's params.json: the `Params` fields its `free` list names
     (all fittable fields it holds if it has none), for `--init`."""
-    import json
-
     from jaxsoft.identify.report import load_params
 
     _, params = load_params(path)  # checks the file

@@ -404,15 +404,15 @@ def earlier_states(problem, init):
     same sample of the same log (the same measured sample there); else, and for the other
     segments, the smoothed data's (`problem.segments.y0`)."""
     states = np.array(problem.segments.y0)
-    if not (isinstance(init, FitResult) and problem.free_states and init.problem.free_states):
+    fitted = isinstance(init, FitResult) and init.problem is not None and init.variables is not None
+    if not (fitted and problem.free_states and init.problem.free_states):
         return states
-    earlier = init.problem.segments
+    earlier, fitted_states = init.problem.segments, np.asarray(init.variables.states)
     where = {key: i for i, key in enumerate(zip(earlier.log_index, earlier.start))}
-    fitted = np.asarray(init.variables.states)
     for j, key in enumerate(zip(problem.segments.log_index, problem.segments.start)):
         i = where.get(key)
         if i is not None and np.array_equal(earlier.q[i, 0], problem.segments.q[j, 0]):
-            states[j] = fitted[i]
+            states[j] = fitted_states[i]
     return states
 
 
