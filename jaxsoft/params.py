@@ -19,6 +19,7 @@ The three dissipation fields add up; `rayleigh` and `loss_time` default to 0.
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import jax
 import jax.numpy as jnp
@@ -112,6 +113,10 @@ def field_size(name, n_sections):
     if name in SCALARS:
         return 1
     return _PER_SECTION[name] * n_sections
+
+
+# One fitted entry as a fit's `free` list names it: `kb[2]` (1-based), `rayleigh` (a scalar).
+ENTRY_LABEL = re.compile(r"^([a-z_]+)(?:\[(\d+)\])?$")
 
 
 def field_shape(name, n_sections):

@@ -169,6 +169,9 @@ def test_cli_init_starts_from_the_fields_an_earlier_fit_fitted(tmp_path, clean, 
     (tmp_path / "two.json").write_text(json.dumps(two))
     assert main([*args, "--force", "--init", str(tmp_path / "two.json")]) != 0
     assert "two.json is a fit of 2 sections" in capsys.readouterr().err
+    (tmp_path / "bad.json").write_text(json.dumps(earlier | {"free": ["kb[1"]}))
+    assert main([*args, "--force", "--init", str(tmp_path / "bad.json")]) != 0
+    assert "holds an entry that is not 'field' or 'field[i]'" in capsys.readouterr().err
 
 
 def test_mismatched_model_converges_and_reports_misfit():

@@ -19,6 +19,7 @@ from jaxsoft.identify.parameterization import FITTABLE
 from jaxsoft.identify.selection import AUTO, label, parse_candidate
 from jaxsoft.identify.selection import MODELS as DAMPING_MODELS
 from jaxsoft.outputs import check_output_folder
+from jaxsoft.params import ENTRY_LABEL
 from jaxsoft.schema import (
     Choice,
     ConfigError,
@@ -275,7 +276,10 @@ def fitted_fields(path):
 
     _, params = load_params(path)  # checks the file
     labels = json.loads(Path(path).read_text()).get("free")
-    names = FITTABLE if labels is None else {label.split("[")[0] for label in labels}
+    matches = [ENTRY_LABEL.match(str(label)) for label in labels or []]
+    if not all(matches):
+        raise ValueError(f"{path}: its free list {labels} holds an entry that is not 'field' or 'field[i]'")
+    names = FITTABLE if labels is None else {match.group(1) for match in matches}
     return {name: np.asarray(getattr(params, name)).tolist() for name in FITTABLE if name in names}
 
 

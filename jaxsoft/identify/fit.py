@@ -227,7 +227,7 @@ def fit(
         segment_s=segment_s, free_states=free_states, holdout=holdout, window_s=window_s, robust=robust,
         robust_scale=robust_scale, n_sub=1,
     )  # fmt: skip
-    given_start(problem, init)  # a bad init raises here, before any program compiles
+    start_fields = given_start(problem, init)  # a bad init raises here, before any program compiles
     noise = noise_levels(logs, noise_std, window_s)
     predictions = prediction_plan(logs, noise, holdout, open_loop, validate, noise_std, window_s)
     spread, place = spread_over_devices(problem.segments)
@@ -239,7 +239,7 @@ def fit(
             ahead, spread, jacobian, start_vars, spread.segments.y0, [p[1] for p in predictions],
             window_s, initial,
         )  # fmt: skip
-        start, start_warnings = starting_point(problem, logs, init, window_s)
+        start, start_warnings = starting_point(problem, logs, start_fields, window_s)
         timings["initializer"] = time.perf_counter() - begin
         ahead.wait("probe")
 

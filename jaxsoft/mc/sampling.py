@@ -19,7 +19,6 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import json
-import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -27,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.params import _FIELDS, Params, field_size
+from jaxsoft.params import _FIELDS, ENTRY_LABEL, Params, field_size
 
 # Fixed tags folded into a sample's key, one per drawn quantity.
 _TAGS = {name: i for i, name in enumerate(_FIELDS)} | {"posterior": 50, "q0": 100, "qd0": 101, "inputs": 102}
@@ -105,8 +104,6 @@ def distribution(spec):
         raise ValueError(f"distribution {kind!r}: {error}") from None
 
 
-_LABEL = re.compile(r"^([a-z_]+)(?:\[(\d+)\])?$")
-
 
 @dataclasses.dataclass(frozen=True)
 class Posterior:
@@ -154,7 +151,7 @@ class Posterior:
             ) from None
         entries = []
         for label in labels:
-            match = _LABEL.match(str(label))
+            match = ENTRY_LABEL.match(str(label))
             if match is None or match.group(1) not in _FIELDS or match.group(1) == "gravity":
                 raise ValueError(
                     f"{path}: free entry {label!r} is not 'field' or 'field[i]' (i from 1), field a Params field"
