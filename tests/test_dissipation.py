@@ -155,6 +155,29 @@ def test_each_dissipation_model_is_recovered_within_its_intervals(field):
         assert np.all(std < 0.1 * value), (name, std)  # the interval is informative
 
 
+def test_a_dissipation_the_data_push_to_zero_stops_at_its_floor_and_is_reported_at_bound():
+    from jaxsoft.identify.problem import DISSIPATION_FLOORS, make_problem
+
+    log = damped_log(TRUTHS["rayleigh"], 1)  # no material damping in the truth
+    free = ("kb", "ke", "rest_length", "rayleigh", "loss_time")
+    result = fit(log, model=MODEL, free=free, fixed={"damping": [0.0, 0.0]}, open_loop=False)
+    assert result.converged, result.message
+    floor = DISSIPATION_FLOORS["loss_time"]
+    # Without the floor the extension loss time ran off towards 0 in log space (1e-47 s on a
+    # Cosserat log), with an interval of 0 to inf; at the floor it is held and said to be there.
+    assert float(result.params.loss_time[0]) == pytest.approx(floor, rel=1e-12)
+    assert np.isnan(result.std_error["loss_time"][0])
+    assert any(w.startswith(f"loss_time[1] is at a bound ({floor:g})") for w in result.warnings), result.warnings
+    assert abs(float(result.params.rayleigh) / 3.0 - 1) < 3 * result.std_error["rayleigh"][0] / 3.0
+    # A bound the user gives replaces the floor; fields without a floor stay unbounded.
+    problem = make_problem(log, model=MODEL, free=("kb", "damping", "rayleigh", "loss_time"),
+                           bounds={"rayleigh": (0.5, 5.0)}, n_sub=1)  # fmt: skip
+    parts = problem.free.slices()
+    lower = np.exp(np.asarray(problem.lower))
+    assert np.allclose(lower[parts["loss_time"]], floor) and lower[parts["rayleigh"]] == pytest.approx(0.5)
+    assert np.all(lower[parts["kb"]] == 0) and np.all(lower[parts["damping"]] == 0)
+
+
 # -- model selection -------------------------------------------------------------------------
 
 

@@ -133,7 +133,8 @@ SCHEMA = Table(
         "init": _fields_table(
             "start here instead of the equation-error estimate, SI units (free fields left out: from it)"
         ),
-        "bounds": _pairs_table("name = [low, high] on free fields, SI units", NON_NEGATIVE, POSITIVE,
+        "bounds": _pairs_table("name = [low, high] on free fields, SI units (default: none, but rayleigh "
+                               "and loss_time >= 1e-6)", NON_NEGATIVE, POSITIVE,
                                ("low", "high"), (_low_below_high,)),
         "priors": _pairs_table("name = [mean, std]: a Gaussian prior on a free field's physical value",
                                Number(), POSITIVE, ("mean", "std"), ()),

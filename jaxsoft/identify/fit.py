@@ -170,7 +170,9 @@ def fit(
       free, and its fitted segment states where it had a segment at the same sample of the
       same log; the smoothed data give the other states). The free fields `init` leaves out
       start from the equation-error estimate, made with the given ones held.
-    - `bounds`: `{name: (low, high)}`; `priors`: `{name: (mean, std)}` (Gaussian, physical units).
+    - `bounds`: `{name: (low, high)}`; a free `rayleigh` or `loss_time` without one is kept
+      at or above `problem.DISSIPATION_FLOORS` (1e-6 1/s, 1e-6 s); `priors`: `{name: (mean,
+      std)}` (Gaussian, physical units).
     - `noise_std`: `(2N,)` measurement noise used as channel weights; default: the sidecar's
       `measurement_noise`, else estimated from the data.
     - `segment_s`: multiple-shooting segment duration, s; `free_states`: fit each

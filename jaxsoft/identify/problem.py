@@ -221,6 +221,12 @@ def model_for(logs, model):
 
 # Fallback starts of the free Rayleigh (1/s) and Kelvin-Voigt (s) fields; held at 0 when not free.
 DISSIPATION_STARTS = {"rayleigh": 0.1, "loss_time": 1e-3}
+# Lower bounds of those fields where free and no bound is given: below them a dashpot does
+# nothing a log can show (a loss time of 1 us damps a 100 Hz mode with a damping ratio of
+# 3e-4; 1e-6 1/s of Rayleigh damping decays in 11 days). Without them, a coefficient the
+# data push towards zero runs off in log space (1e-47 s on the Cosserat steps log, reported
+# as an interval of 0 to inf) instead of stopping "at bound".
+DISSIPATION_FLOORS = {"rayleigh": 1e-6, "loss_time": 1e-6}
 
 
 def template(logs, free, fixed):
@@ -282,8 +288,11 @@ def noise_levels(logs, noise_std, window_s):
 
 
 def _bound_arrays(free, bounds):
+    """`(lower, upper)` `(P,)` on theta from `{name: (low, high)}`, `DISSIPATION_FLOORS`
+    where no bound is given."""
     lower, upper = np.full(free.size, -np.inf), np.full(free.size, np.inf)
-    for name, (lo, hi) in (bounds or {}).items():
+    floors = {name: (low, np.inf) for name, low in DISSIPATION_FLOORS.items() if name in free.names}
+    for name, (lo, hi) in {**floors, **(bounds or {})}.items():
         if name not in free.names:
             raise ValueError(f"bounds given for {name!r}, which is not free ({free.names})")
         part = free.slices()[name]
