@@ -155,13 +155,18 @@ def test_each_dissipation_model_is_recovered_within_its_intervals(field):
         assert np.all(std < 0.1 * value), (name, std)  # the interval is informative
 
 
-def test_a_dissipation_the_data_push_to_zero_stops_at_its_floor_and_is_reported_at_bound():
+def test_a_dissipation_the_data_push_to_zero_stops_at_its_floor_by_bounded_steps():
     from jaxsoft.identify.problem import DISSIPATION_FLOORS, make_problem
+    from jaxsoft.identify.solvers import MAX_LOG_STEP
 
     log = damped_log(TRUTHS["rayleigh"], 1)  # no material damping in the truth
     free = ("kb", "ke", "rest_length", "rayleigh", "loss_time")
-    result = fit(log, model=MODEL, free=free, fixed={"damping": [0.0, 0.0]}, open_loop=False)
+    steps = []
+    result = fit(log, model=MODEL, free=free, fixed={"damping": [0.0, 0.0]}, open_loop=False,
+                 callback=lambda iteration, cost, lam, step: steps.append(step))  # fmt: skip
     assert result.converged, result.message
+    # It gets there by steps of at most a factor e (MAX_LOG_STEP), not in one Gauss-Newton leap.
+    assert len(steps) > 3 and max(steps) <= MAX_LOG_STEP * (1 + 1e-12), steps
     floor = DISSIPATION_FLOORS["loss_time"]
     # Without the floor the extension loss time ran off towards 0 in log space (1e-47 s on a
     # Cosserat log), with an interval of 0 to inf; at the floor it is held and said to be there.

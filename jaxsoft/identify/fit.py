@@ -182,7 +182,8 @@ def fit(
       fitted log open loop from its first sample; `initial`: the initial state of each
       prediction, `"fit"` (fitted to its first 0.2 s, parameters frozen), `"log"` (smoothed
       first sample) or `"rest"` (see `jaxsoft.identify.predict.predict`).
-    - `solver`: `"lm"` (Levenberg-Marquardt on the Gauss-Newton blocks, default) or
+    - `solver`: `"lm"` (Levenberg-Marquardt on the Gauss-Newton blocks, default; a trial
+      changes each fitted field by at most a factor e, `solvers.MAX_LOG_STEP`) or
       `"optax"` (`optimizer` `"lbfgs"` (default) or `"adam"`, or an optax transformation,
       on `jaxsoft.identify.loss` with reverse-mode gradients, `max_iter` steps).
     - `robust`: None (least squares), `"huber"` or `"cauchy"` on the weighted residuals,
@@ -254,6 +255,7 @@ def fit(
                     problem_, gauss_newton.evaluator(problem_, spread, place, jacobian, count), theta,
                     max_iter=max_iter, ftol=ftol, callback=callback, admissible=admissible,
                     trial_cost=gauss_newton.cost_evaluator(problem_, spread, place, count),
+                    max_step=solvers.MAX_LOG_STEP,
                 )  # fmt: skip
                 return solution, normal, count(solution.variables.log_params), admissible.refused
             blocks = gauss_newton.evaluator(problem_, spread, place, jacobian)

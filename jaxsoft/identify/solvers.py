@@ -20,9 +20,15 @@ import numpy as np
 
 from jaxsoft.identify.problem import Variables, loss, prior_residuals
 
-# The largest change of a logarithm in one Levenberg-Marquardt trial (a factor e): the data
-# hardly see some unknowns (a damping below the modes it acts on), and an unlimited
-# Gauss-Newton step sends those to a bound, where the rollout fails or the unknown is lost.
+# The largest change of a logarithm in one Levenberg-Marquardt trial (a factor e), in both
+# fits (joint space and markers): the data hardly see some unknowns (a damping below the modes
+# it acts on), and an unlimited Gauss-Newton step sends those to a bound, where the rollout
+# fails or the unknown is lost, or flings a loss time up to where every rollout needs many
+# more RK4 sub-steps. Measured on the Cosserat logs (rayleigh+material, the bundled job's
+# settings, 2026-12-22): chirp 52 s in one pass instead of 81 s in two, at a lower cost;
+# decay converged at chi^2/dof 1.141 instead of stopping at max_iter at 1.147; steps
+# converged in 73 s instead of 82 s; sag, multisine and the viscous and rayleigh fits of
+# chirp take no longer step and are unchanged.
 MAX_LOG_STEP = 1.0
 # A rejected trial raises the Marquardt damping to at least this: below it the step hardly
 # changes where the Gauss-Newton model is good, so climbing back a decade at a time from a
