@@ -24,11 +24,13 @@ from jaxsoft.identify.problem import Variables, loss, prior_residuals
 # fits (joint space and markers): the data hardly see some unknowns (a damping below the modes
 # it acts on), and an unlimited Gauss-Newton step sends those to a bound, where the rollout
 # fails or the unknown is lost, or flings a loss time up to where every rollout needs many
-# more RK4 sub-steps. Measured on the Cosserat logs (rayleigh+material, the bundled job's
-# settings, 2026-12-22): chirp 52 s in one pass instead of 81 s in two, at a lower cost;
-# decay converged at chi^2/dof 1.141 instead of stopping at max_iter at 1.147; steps
-# converged in 73 s instead of 82 s; sag, multisine and the viscous and rayleigh fits of
-# chirp take no longer step and are unchanged.
+# more RK4 sub-steps. Measured on the Cosserat logs (the bundled job's settings, 2026-12-22,
+# rayleigh+material unless named; against no cap): chirp converged in one pass instead of
+# two, at a lower cost (8754.1 against 8755.5); decay and multisine converged instead of
+# stopping at max_iter, at lower costs (8791.8 against 8837.4; 408391 against 409340); steps
+# converged, sag took 20 iterations at 6 sub-steps instead of 26 at 13 (both at costs 0.03 %
+# and 0.2 % higher); chirp viscous reached a lower cost in max_iter (9806.6 against 9806.9),
+# chirp rayleigh the same. A cap of ln 10 converged on chirp viscous only.
 MAX_LOG_STEP = 1.0
 # A rejected trial raises the Marquardt damping to at least this: below it the step hardly
 # changes where the Gauss-Newton model is good, so climbing back a decade at a time from a
