@@ -7,6 +7,7 @@ exercise three sections (see identify/README.md and benchmarks/bench_identify.py
 
 import dataclasses
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -83,6 +84,16 @@ def test_recovers_truth_from_three_times_away(clean):
         np.testing.assert_allclose(getattr(result.params, name), getattr(TRUE, name), rtol=tol, err_msg=name)
     assert 0.8 < result.metrics["chi2_per_dof"] < 1.2  # residuals at the noise level
     assert not result.warnings
+
+
+def test_a_fit_names_the_entries_a_still_coordinate_cannot_show(clean):
+    # The length's motion 4 times below its noise (signal / noise 0.25, and the sample
+    # variance of 500 samples scatters by +-0.06 of the noise's): its stiffness and dashpot
+    # come out with intervals, but the data do not show them, and the fit says so.
+    result = fit(noisy(clean, 0, np.array([4.0, 0.01])), model=MODEL, init=TRUE, open_loop=False)
+    (unseen,) = [w for w in result.warnings if "act on coordinates that show no signal" in w]
+    assert unseen.startswith("ke[1], damping[1] act on coordinates"), unseen
+    assert float(re.search(r"\(signal / noise: d1 (\d\.\d\d); 0\.5 needed\)", unseen).group(1)) < 0.5
 
 
 def test_intervals_cover_truth_in_at_least_16_of_20_seeds(clean):

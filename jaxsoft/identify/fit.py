@@ -10,7 +10,15 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsoft.identify import equation_error, gauss_newton, output_error, selection, solvers, uncertainty
+from jaxsoft.identify import (
+    equation_error,
+    gauss_newton,
+    output_error,
+    selection,
+    solvers,
+    uncertainty,
+    visibility,
+)
 from jaxsoft.identify.compile_ahead import CompileAhead, submit_fit_programs
 from jaxsoft.identify.metrics import fit_traces
 from jaxsoft.identify.parameterization import FITTABLE, FreeSet, as_params
@@ -284,6 +292,7 @@ def fit(
     timings["total"] = time.perf_counter() - begin
     solution = refined.solution
     warnings = gauss_newton.precision_warnings() + checks + start_warnings + refined.warnings + stats.warnings
+    warnings += visibility.unseen_warnings(problem.free, logs, noise, train_stop(logs, holdout))
     placeholders = placeholder_fields(logs, problem.free, fixed)
     for name in placeholders:
         warnings.append(
