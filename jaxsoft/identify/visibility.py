@@ -16,8 +16,9 @@ import numpy as np
 from jaxsoft.io import column_names
 
 # A coordinate shows nothing for a fit below this ratio of its noise-free signal to its
-# noise std. Measured (std over the log, noise variance taken out): the Cosserat sag log's
-# lengths 0.00, 0.00, 0.22; the free-decay log's, which determine ke within 2 %, 1.4-1.6.
+# noise std. Measured on the fitted 70 % of the Cosserat logs: the gravity sag's lengths
+# 0.10, 0.00, 0.26 (noise alone: the sample variance of 1400 samples scatters by 4 %, which
+# shows as up to about 0.3); the free decay's, which determine ke within 2 %, 1.6-1.8.
 SILENT_SIGNAL_RATIO = 0.5
 
 
