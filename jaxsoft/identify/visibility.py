@@ -74,8 +74,8 @@ def unseen_warnings(free, logs, noise, stop):
     if not unseen:
         return []
     names = column_names(free.n_sections)[1:]
-    shown = {names[channel]: ratio for _, channel, ratio in unseen}
-    coordinates = ", ".join(f"{name} {ratio:.2f}" for name, ratio in sorted(shown.items()))
+    shown = {channel: ratio for _, channel, ratio in unseen}
+    coordinates = ", ".join(f"{names[channel]} {ratio:.2f}" for channel, ratio in sorted(shown.items()))
     message = (
         f"{', '.join(label for label, _, _ in unseen)} act on coordinates that show no signal above "
         f"their noise in the fitted data (signal / noise: {coordinates}; {SILENT_SIGNAL_RATIO:g} needed): "
