@@ -170,6 +170,23 @@ def _invert(model, sensors, calibration, y, std, q0, seen, iterations, chunks, s
     return Inversion(q, residual, cond, misfit)
 
 
+@functools.partial(jax.jit, static_argnums=0)
+def joint_noise_std(model, sensors, q, weight, calibration=None):
+    """`(F, 2N)`: the std of each frame's inverted joints `q` `(F, 2N)` that the observation
+    noise gives, to first order, `sqrt(diag((J^T W^2 J)^-1))` with `J` the Jacobian of the
+    observations (`observe`) at `q` and `weight` `(F, K)` their 1 / noise std (0: not seen);
+    inf where a frame's seen observations do not determine its joints."""
+
+    def frame(q_, w):
+        J = jax.jacfwd(lambda x: observe(model, x, sensors, calibration))(q_) * w[:, None]
+        eig, vectors = jnp.linalg.eigh(J.T @ J)
+        determined = eig[0] > eig[-1] / MAX_CONDITION**2
+        variance = (vectors**2) @ (1.0 / jnp.where(determined, eig, 1.0))
+        return jnp.where(determined, jnp.sqrt(variance), jnp.inf)
+
+    return jax.vmap(frame)(jnp.asarray(q), jnp.asarray(weight))
+
+
 def cold_stages(sections, n_sections):
     """Masks `(n_sections * STAGE_REPEATS, K)` of a cold start: a frame solved `STAGE_REPEATS`
     times seeing only the coordinates of sections 1..k, for k = 1..N (`sections`:

@@ -8,6 +8,7 @@ least 16 of 20 noise seeds; bad requests get errors that say what to give.
 """
 
 import dataclasses
+import re
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -45,7 +46,13 @@ DATA = Path(__file__).resolve().parents[1] / "data"
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):
     """`(log, clean)`: the experiment written and read back, and its noise-free markers."""
-    t_u = np.arange(round(T1 / DT_U) + 1) * DT_U
+    return tendon_experiment(tmp_path_factory.mktemp("tendon"))
+
+
+def tendon_experiment(folder, params=TRUE, t1=T1, meta=META, n_sub=2):
+    """`(log, clean)` of `params`' arm through the multisine tendon tensions over `t1` s,
+    written to `folder` with the sidecar `meta` and read back; `n_sub` RK4 sub-steps."""
+    t_u = np.arange(round(t1 / DT_U) + 1) * DT_U
     rng = np.random.default_rng(0)
     freq = np.geomspace(0.2, 15.0, 8)  # up to the axial modes (~12 Hz): the extension damping is seen
     phase = rng.uniform(0, 2 * np.pi, (2, 8))
@@ -53,11 +60,11 @@ def experiment(tmp_path_factory):
     actuators = (Tendon(jnp.asarray(0.03), 0), Tendon(jnp.asarray(-0.03), 1))
     markers = Markers.at_arc(ARCS, [0.35, 0.35], offset=[[0.0, 0.01]] * len(ARCS))
     channels = Channels(jnp.asarray(GAIN), jnp.zeros(2), jnp.asarray(LAG))
-    t, clean, _ = observe_rollout(MODEL, TRUE, actuators, u, DT_U, (markers,), obs_dt=OBS_DT, t1=T1,
-                                  channels=channels, n_sub=2)  # fmt: skip
-    path = tmp_path_factory.mktemp("tendon") / "arm.csv"
+    t, clean, _ = observe_rollout(MODEL, params, actuators, u, DT_U, (markers,), obs_dt=OBS_DT, t1=t1,
+                                  channels=channels, n_sub=n_sub)  # fmt: skip
+    path = folder / "arm.csv"
     noisy = clean + NOISE * rng.normal(size=clean.shape)
-    write_experiment(path, t, noisy, META, t_u=t_u, u=u)
+    write_experiment(path, t, noisy, meta, t_u=t_u, u=u)
     return load_experiment(path), np.asarray(clean)
 
 
@@ -93,6 +100,7 @@ def test_recovers_everything_from_three_times_off(experiment):
     fit = fit_experiment(log, start=off_start(), channels={"gain": GAIN * 1.5, "lag": LAG * 3}, free=FREE)
     assert fit.converged, fit.message
     assert 0.8 < fit.chi2_dof < 1.2, fit.chi2_dof
+    assert not [w for w in fit.warnings if "show no signal" in w], fit.warnings  # every joint moves
     # The equation error on the inverted markers cannot see the extension damping: only
     # those two entries start from the fallback.
     assert [w[: w.index(":", 16)] for w in fit.warnings if "undetermined" in w] == [
@@ -147,6 +155,26 @@ def test_intervals_cover_the_truth_in_at_least_16_of_20_seeds(experiment):
         for name, inside in covered(fit).items():
             hits[name] += inside
     assert min(int(h.min()) for h in hits.values()) >= 16, hits
+
+
+@pytest.mark.parametrize("noise_in_sidecar", [True, False])
+def test_a_fit_names_the_entries_still_lengths_cannot_show(tmp_path, noise_in_sidecar):
+    """An arm 100 times stiffer in extension: the tensions move its lengths by tens of
+    microns, far below the 0.9-1.3 mm that the markers' noise leaves on the inverted lengths.
+    Its ke and extension damping get intervals, but the fit warns that the data do not show
+    them, and names nothing else (the bends move). Without the sidecar's noise level, the
+    fit's residual gives it. (A few iterations from the truth: the warning does not depend
+    on where the fit stops.)"""
+    stiff = dataclasses.replace(TRUE, ke=TRUE.ke * 100)
+    meta = META if noise_in_sidecar else {k: v for k, v in META.items() if k != "marker_noise_m"}
+    log, _ = tendon_experiment(tmp_path, stiff, meta=meta, n_sub=8)
+    start = {name: getattr(stiff, name) for name in ("kb", "ke", "rest_length", "damping")}
+    fit = fit_experiment(log, start=start, free=("kb", "ke", "rest_length", "damping"), initialize=False,
+                         channels={"gain": GAIN, "lag": LAG}, max_iter=3)  # fmt: skip
+    (unseen,) = [w for w in fit.warnings if "show no signal" in w]
+    assert unseen.startswith("ke[1], ke[2], damping[1], damping[2] act on"), unseen
+    ratios = re.search(r"signal / noise: d1 (\S+), d2 (\S+); 0\.5 needed", unseen)
+    assert ratios and max(float(r.rstrip(",")) for r in ratios.groups()) < 0.5, unseen
 
 
 def test_bad_requests_say_what_to_give(experiment):

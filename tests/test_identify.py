@@ -88,9 +88,14 @@ def test_recovers_truth_from_three_times_away(clean):
 
 def test_a_fit_names_the_entries_a_still_coordinate_cannot_show(clean):
     # The length's motion 4 times below its noise (signal / noise 0.25, and the sample
-    # variance of 500 samples scatters by +-0.06 of the noise's): its stiffness and dashpot
-    # come out with intervals, but the data do not show them, and the fit says so.
-    result = fit(noisy(clean, 0, np.array([4.0, 0.01])), model=MODEL, init=TRUE, open_loop=False)
+    # variance of 350 samples scatters by +-0.08 of the noise's): its stiffness and dashpot
+    # come out with intervals, but the data do not show them, and the fit says so. Only the
+    # fitted samples count: in the held-out 30 % the length moves by 10 noise stds.
+    log = noisy(clean, 0, np.array([4.0, 0.01]))
+    stop, sigma = round(0.7 * log.t.size), log.meta["noise_std"][0]
+    q = log.q.copy()
+    q[stop:, 0] += 10 * sigma * np.sin(2 * np.pi * log.t[stop:])
+    result = fit(dataclasses.replace(log, q=q), model=MODEL, init=TRUE, open_loop=False, holdout=0.3)
     (unseen,) = [w for w in result.warnings if "act on coordinates that show no signal" in w]
     assert unseen.startswith("ke[1], damping[1] act on coordinates"), unseen
     assert float(re.search(r"\(signal / noise: d1 (\d\.\d\d); 0\.5 needed\)", unseen).group(1)) < 0.5

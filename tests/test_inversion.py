@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import jaxsoft
-from jaxsoft.inversion import MAX_MISFIT, covered, invert_markers, reprojection_rmse
+from jaxsoft.inversion import MAX_MISFIT, covered, invert_markers, joint_noise_std, reprojection_rmse
 from jaxsoft.observe import Calibration, Markers, Pose, coordinate_sections, observe
 
 MODEL = jaxsoft.PCC(n_sections=3)
@@ -109,6 +109,27 @@ def test_a_frame_the_solve_cannot_fit_is_not_determined():
     misfit = np.asarray(result.misfit)
     assert misfit[30] > MAX_MISFIT and np.all(np.delete(misfit, 30) < 1e-6)
     np.testing.assert_array_equal(np.flatnonzero(~result.determined()), [30])
+
+
+def test_joint_noise_std_is_the_scatter_of_inverted_noisy_frames():
+    """Two bends of one arm, each observed 4000 times with 1 mm noise (2 mm on m4's x) and
+    inverted: the joints scatter by `joint_noise_std` (the sample std of 4000 draws scatters
+    by 1.1 % about the true one: 5 % is 4.5 of its stds); a frame without section 3's
+    marker is not determined (inf)."""
+    std = np.array([1e-3] * 6 + [2e-3, 1e-3])
+    rng = np.random.default_rng(4)
+    q = trajectory(4)[[1, 3]]
+    weight = np.broadcast_to(1.0 / std, (2, 8))
+    predicted = np.asarray(joint_noise_std(MODEL, (MARKERS,), q, weight, TRACKER))
+    for frame in range(2):
+        clean = np.asarray(seen(np.repeat(q[frame][None], 4000, axis=0)))
+        y = clean + rng.normal(size=clean.shape) * std
+        start = jnp.asarray(q[frame])
+        scatter = np.std(np.asarray(invert_markers(MODEL, y, (MARKERS,), start, TRACKER, noise_std=std).q), 0)
+        np.testing.assert_allclose(scatter, predicted[frame], rtol=0.05)
+    hidden = np.asarray(weight).copy()
+    hidden[0, 6:8] = 0.0
+    assert np.all(np.isinf(np.asarray(joint_noise_std(MODEL, (MARKERS,), q, hidden, TRACKER))[0]))
 
 
 def test_reprojection_rmse_per_marker():

@@ -292,7 +292,8 @@ def fit(
     timings["total"] = time.perf_counter() - begin
     solution = refined.solution
     warnings = gauss_newton.precision_warnings() + checks + start_warnings + refined.warnings + stats.warnings
-    warnings += visibility.unseen_warnings(problem.free, logs, noise, train_stop(logs, holdout))
+    stop = train_stop(logs, holdout)
+    warnings += visibility.unseen_warnings(problem.free, [log.q[:stop] for log in logs], noise)
     placeholders = placeholder_fields(logs, problem.free, fixed)
     for name in placeholders:
         warnings.append(

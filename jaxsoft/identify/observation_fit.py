@@ -44,7 +44,9 @@ from jaxsoft.identify.problem import Variables
 from jaxsoft.identify.segments import segment_placer
 from jaxsoft.identify.solvers import MAX_LOG_STEP, assemble, levenberg_marquardt
 from jaxsoft.identify.uncertainty import Z95, summarize_within_bounds
+from jaxsoft.identify.visibility import unseen_warnings
 from jaxsoft.integrate import OK
+from jaxsoft.inversion import joint_noise_std
 from jaxsoft.models.pcc import PCC
 from jaxsoft.observe import Calibration
 from jaxsoft.params import Params
@@ -373,8 +375,9 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
     probe compile in background threads while the markers are inverted and the start is
     estimated.
 
-    **Returns:** `ObservationFit`. **Raises:** `ValueError` (a `LogError` for the log)
-    with what to change.
+    **Returns:** `ObservationFit`; its warnings name the free stiffness and dashpot entries
+    whose inverted coordinate shows no signal above its noise (`unseen_in_markers`).
+    **Raises:** `ValueError` (a `LogError` for the log) with what to change.
     """
     log = load_experiment(log) if not hasattr(log, "sensors") else log
     where = log.meta.get("_sidecar", log.source)
@@ -398,8 +401,9 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
             model, params, channels, calibration, run, segments, free, True, bounds
         )
         compile_ahead(ahead, provisional, jacobian, probe=n_sub is None)
+        inversion, _ = invert_experiment(log, model)
         params, channels, warnings, states = _start(
-            log, model, run, segments, params, channels, free, initialize, window_s
+            log, inversion, model, run, segments, params, channels, free, initialize, window_s
         )
         automatic = n_sub is None
         if automatic:
@@ -420,8 +424,24 @@ def fit_experiment(log, *, model=None, start=None, free=DEFAULT_FREE, channels=N
         fit = solve_from(theta, states, n_sub)
         if automatic:
             fit = refit_if_stiffer(fit, problem, model, float(run.dt_u), solve_from)
+    noise_given = noise_std is not None or log.noise_std is not None
     warnings = precision_warnings() + warnings + fit.warnings
+    warnings += unseen_in_markers(fit, problem.free, model, inversion, run, noise_given)
     return dataclasses.replace(fit, warnings=warnings, start=params)
+
+
+def unseen_in_markers(fit, free, model, inversion, run, noise_given=True):
+    """`visibility.unseen_warnings` of a marker fit: its coordinates are the joints inverted
+    from the frames the markers determine (`inversion`), their noise the observation noise
+    through the inversion (`joint_noise_std`, RMS over those frames), scaled by the fit's
+    `sqrt(chi^2/dof)` when no noise level was given (the fit's weights then assume 1)."""
+    q = inversion.determined_q()
+    keep = np.all(np.isfinite(q), axis=1)
+    if not keep.any():
+        return []
+    std = np.asarray(joint_noise_std(model, run.sensors, q[keep], np.asarray(run.weight)[keep]))
+    sigma = np.sqrt(np.mean(std**2, axis=0)) * (1.0 if noise_given else np.sqrt(fit.chi2_dof))
+    return unseen_warnings(free, [q[keep]], [sigma])
 
 
 def compile_ahead(ahead, problem, jacobian, probe=True):
@@ -438,11 +458,10 @@ def compile_ahead(ahead, problem, jacobian, probe=True):
         ahead.submit("probe", _probe, problem.model, params, q)
 
 
-def _start(log, model, run, segments, params, channels, free, initialize, window_s):
+def _start(log, inversion, model, run, segments, params, channels, free, initialize, window_s):
     """`(params, channels, warnings, states)`: the start of `fit_experiment` from the
-    inverted markers (the equation error at `LAG_GRID`, the damping fallback) and the
-    segments' start states `(S, 4N)`."""
-    inversion, _ = invert_experiment(log, model)
+    inverted markers (`inversion`: the equation error at `LAG_GRID`, the damping fallback)
+    and the segments' start states `(S, 4N)`."""
     warnings = []
     fields = tuple(name for name in free if name in FITTABLE)
     if initialize and fields:
