@@ -160,8 +160,7 @@ def _invert(model, sensors, calibration, y, std, q0, seen, iterations, chunks, s
     q = jax.vmap(run)(runs(y), runs(weight), runs(seen[:, None])).reshape(chunks * length, -1)[:F]
     h = jax.vmap(lambda q_: observe(model, q_, sensors, calibration))(q)
     residual = jnp.where(weight > 0, h - y, jnp.nan)
-    J = jax.vmap(jax.jacfwd(lambda q_: observe(model, q_, sensors, calibration)))(q) * weight[:, :, None]
-    eig = jnp.linalg.eigvalsh(jnp.einsum("fki,fkj->fij", J, J))
+    eig = jnp.linalg.eigvalsh(weighted_gram(model, sensors, calibration, q, weight))
     cond = jnp.where(eig[:, 0] > 0, jnp.sqrt(eig[:, -1] / jnp.where(eig[:, 0] > 0, eig[:, 0], 1.0)), jnp.inf)
     seen = weight > 0
     misfit = jnp.sqrt(
@@ -170,21 +169,25 @@ def _invert(model, sensors, calibration, y, std, q0, seen, iterations, chunks, s
     return Inversion(q, residual, cond, misfit)
 
 
+def weighted_gram(model, sensors, calibration, q, weight):
+    """`(F, 2N, 2N)`: `J^T W^2 J` per frame, `J` the Jacobian of the observations (`observe`)
+    at the joints `q` `(F, 2N)` and `W` their weights `weight` `(F, K)` (1 / noise std, 0:
+    not seen): the Gauss-Newton matrix of a frame's inversion."""
+    J = jax.vmap(jax.jacfwd(lambda q_: observe(model, q_, sensors, calibration)))(q) * weight[:, :, None]
+    return jnp.einsum("fki,fkj->fij", J, J)
+
+
 @functools.partial(jax.jit, static_argnums=0)
 def joint_noise_std(model, sensors, q, weight, calibration=None):
     """`(F, 2N)`: the std of each frame's inverted joints `q` `(F, 2N)` that the observation
-    noise gives, to first order, `sqrt(diag((J^T W^2 J)^-1))` with `J` the Jacobian of the
-    observations (`observe`) at `q` and `weight` `(F, K)` their 1 / noise std (0: not seen);
-    inf where a frame's seen observations do not determine its joints."""
-
-    def frame(q_, w):
-        J = jax.jacfwd(lambda x: observe(model, x, sensors, calibration))(q_) * w[:, None]
-        eig, vectors = jnp.linalg.eigh(J.T @ J)
-        determined = eig[0] > eig[-1] / MAX_CONDITION**2
-        variance = (vectors**2) @ (1.0 / jnp.where(determined, eig, 1.0))
-        return jnp.where(determined, jnp.sqrt(variance), jnp.inf)
-
-    return jax.vmap(frame)(jnp.asarray(q), jnp.asarray(weight))
+    noise gives, to first order, `sqrt(diag((J^T W^2 J)^-1))` (`weighted_gram`, `weight`
+    `(F, K)` 1 / noise std, 0: not seen); inf where a frame's seen observations do not
+    determine its joints (condition number above `MAX_CONDITION`)."""
+    gram = weighted_gram(model, sensors, calibration, jnp.asarray(q), jnp.asarray(weight))
+    eig, vectors = jnp.linalg.eigh(gram)
+    determined = eig[:, :1] > eig[:, -1:] / MAX_CONDITION**2
+    variance = jnp.einsum("fij,fj->fi", vectors**2, 1.0 / jnp.where(determined, eig, 1.0))
+    return jnp.where(determined, jnp.sqrt(variance), jnp.inf)
 
 
 def cold_stages(sections, n_sections):
