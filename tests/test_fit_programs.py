@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from jaxsoft import PCC, InputTable, Params, simulate
-from jaxsoft.identify import gauss_newton, output_error, predict
+from jaxsoft.identify import gauss_newton, output_error, predict, shared_programs
 from jaxsoft.identify.compile_ahead import CompileAhead, submit_fit_programs
 from jaxsoft.identify.parameterization import FreeSet
 from jaxsoft.identify.problem import Problem
@@ -210,6 +210,48 @@ def test_the_programs_compiled_ahead_are_those_the_fit_calls_later():
                 initial = "rest" if name == "open_loop" else "fit"
                 predict.predict_one(MODEL, params, which, np.full(4, 0.01), 3, initial, window_s=0.07)
         assert signature(submitted[name][1:]) == signature(called[name]), name
+
+
+def test_one_shared_program_gives_each_free_set_the_blocks_of_its_own_layout():
+    """Laid out for three free sets (`shared_programs`), one compiled blocks program and one
+    trial cost serve each of them, and give the blocks and cost its own layout gives, in its
+    own order: the union's entries a set does not free stay at its fixed values, and the
+    padded Jacobian columns are cut."""
+    seg = segments(n_segments=2, length=5, seed=3)
+    sets = (("kb", "damping"), ("rayleigh", "kb"), ("kb", "rayleigh", "loss_time"))
+    programs = shared_programs.SharedPrograms(sets)
+    assert programs.union(2).names == ("kb", "damping", "rayleigh", "loss_time")
+    assert programs.n_columns(2) == 7  # the largest set's entries: kb 2, rayleigh 1, loss_time 4
+    values = {"kb": np.array([0.6, 0.25]), "damping": np.array([0.02, 0.01, 1e-3, 2e-3]),
+              "rayleigh": 0.8, "loss_time": np.array([1e-3, 2e-3, 3e-3, 4e-3])}  # fmt: skip
+    held = PARAMS.replace(rayleigh=0.3, loss_time=5e-4)  # the values a set that does not free them holds
+    y0 = np.asarray(seg.y0) + 1e-3
+    problems = {}
+    for names in sets:
+        free = FreeSet(names, 2)
+        problem = dataclasses.replace(problem_of(seg, free), base=held).with_substeps(2)
+        problems[names] = problem, free.pack(held.replace(**{name: values[name] for name in names}))
+    compiled = gauss_newton.normal_equations._cache_size(), gauss_newton.data_cost._cache_size()
+    shared = {}
+    for names, (problem, theta) in problems.items():
+        spread = shared_programs.lay_out(problem, programs)
+        shared[names] = (gauss_newton.evaluator(problem, spread, jnp.asarray, "fd")(theta, y0),
+                         gauss_newton.cost_evaluator(problem, spread, jnp.asarray)(theta, y0))  # fmt: skip
+    assert gauss_newton.normal_equations._cache_size() - compiled[0] == 1
+    assert gauss_newton.data_cost._cache_size() - compiled[1] == 1
+    for names, (problem, theta) in problems.items():
+        blocks, cost = shared[names]
+        size = problem.free.size
+        assert blocks.Htt.shape == (size, size) and blocks.Hty.shape[1:] == (size, 8)
+        own = gauss_newton.evaluator(problem, problem, jnp.asarray, "fd")(theta, y0)
+        assert cost == pytest.approx(float(own.cost), rel=1e-13)
+        for key in ("cost", "r", "Htt", "gt", "Hty", "Hyy", "gy"):
+            a, b = np.asarray(getattr(blocks, key)), np.asarray(getattr(own, key))
+            # residuals to rounding; the forward-difference blocks divide rounding by the 1e-6 step
+            tolerance = 1e-12 if key in ("r", "cost") else 1e-9
+            assert np.max(np.abs(a - b)) <= tolerance * max(np.max(np.abs(b)), 1.0), (names, key)
+    with pytest.raises(ValueError, match="serve the free sets"):
+        shared_programs.lay_out(problem_of(seg, FreeSet(("ke",), 2)), programs)
 
 
 SPREAD_WORKER = """

@@ -25,6 +25,7 @@ from jaxsoft.identify.selection import (
     parse_candidates,
     select_damping,
 )
+from jaxsoft.identify.shared_programs import SharedPrograms
 from jaxsoft.params import Params
 
 
@@ -168,6 +169,9 @@ def test_without_a_holdout_the_candidates_are_scored_on_one_then_the_winner_refi
         ("rayleigh", 0.0),
     ]
     assert all(c[2]["free"] == ("kb",) and c[2]["max_iter"] == 7 for c in fits)
+    # every fit's programs are laid out for both candidates' free sets: one compilation serves all
+    shared = SharedPrograms((("kb", "damping"), ("kb", "rayleigh")))
+    assert all(c[2]["share_programs"] == shared for c in fits)
     assert chosen.chosen == "rayleigh" and chosen.holdout == AUTO_HOLDOUT
     assert chosen.result.metrics["cost"] == 3  # the refit, not the scored fit
     assert "init" not in fits[0][2] and "init" not in fits[1][2]

@@ -15,6 +15,7 @@ from jaxsoft.identify import (
     gauss_newton,
     output_error,
     selection,
+    shared_programs,
     solvers,
     uncertainty,
     visibility,
@@ -162,6 +163,7 @@ def fit(
     robust_scale=1.0,
     initial="fit",
     damping=None,
+    share_programs=None,
     callback=None,
     progress=None,
 ):
@@ -201,6 +203,10 @@ def fit(
       `"material"` or a sum such as `"rayleigh+material"`: its fields are freed, the other
       dissipation fields held at 0 unless `fixed` gives them (None: `free` as given; several
       candidates: `jaxsoft.identify.select_damping`).
+    - `share_programs`: a `shared_programs.SharedPrograms` naming free sets, this fit's
+      among them: its compiled Gauss-Newton programs are laid out for all of them, so a
+      later fit of another set, on logs cut the same way, compiles nothing new
+      (`select_damping` passes its candidates').
     - `jacobian` (LM): `"fd"` (vmapped forward differences of the rollout, default) or
       `"jvp"` (`jax.jacfwd` through the rollout, exact; about 7x slower here).
     - `omega_dt`: RK4 sub-steps are chosen so that `omega h <= omega_dt` for every mode
@@ -243,9 +249,11 @@ def fit(
     predictions = prediction_plan(logs, noise, holdout, open_loop, validate, noise_std, window_s)
     spread, place = spread_over_devices(problem.segments)
     spread = dataclasses.replace(problem, segments=spread)
+    if share_programs is not None:
+        spread = shared_programs.lay_out(spread, share_programs)
     # The programs compile in the background while the initializer runs.
     with CompileAhead() as ahead:
-        start_vars = jnp.zeros(problem.free.size)
+        start_vars = jnp.zeros(spread.free.size)
         submit_fit_programs(
             ahead, spread, jacobian, start_vars, spread.segments.y0, [p[1] for p in predictions],
             window_s, initial,

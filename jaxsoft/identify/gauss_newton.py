@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxsoft.identify import shared_programs
 from jaxsoft.identify.problem import robust_cost, robust_weight, segment_residuals
 
 FD_STEP = 1e-6  # forward differences: relative step (theta is log-space, so relative too)
@@ -62,37 +63,55 @@ class NormalEquations:
     Hyy: jax.Array | None = None
     gy: jax.Array | None = None
 
-    def first(self, n_segments):
-        """The blocks with the per-segment entries cut to the first `n_segments` (padding off),
-        as numpy arrays (cut on the host: no small program to compile)."""
+    def first(self, n_segments, n_params=None):
+        """The blocks with the per-segment entries cut to the first `n_segments` (padding off)
+        and the parameter entries to the first `n_params` (a shared layout's extra columns
+        off), as numpy arrays (cut on the host: no small program to compile)."""
         cut = {
             name: np.asarray(getattr(self, name))[:n_segments]
             for name in ("r", "Hty", "Hyy", "gy")
             if getattr(self, name) is not None
         }
+        if n_params is not None:
+            cut |= {"Htt": np.asarray(self.Htt)[:n_params, :n_params], "gt": np.asarray(self.gt)[:n_params]}
+            if self.Hty is not None:
+                cut["Hty"] = cut["Hty"][:, :n_params]
         return dataclasses.replace(self, **cut)
 
 
-def _value_and_jacobian(f, x, method):
-    """`f(x)` and its Jacobian `(R, X)`: forward mode (`"jvp"`, exact) or forward
-    differences (`"fd"`, about 1e-6 relative error), each one vmapped batch of rollouts
-    (the primal included)."""
-    basis = jnp.eye(x.shape[0], dtype=x.dtype)
+def _value_and_jacobian(f, x, method, basis=None):
+    """`f(x)` and its Jacobian `(R, D)` along the `D` rows of `basis` (unit vectors; default
+    every coordinate of `x`): forward mode (`"jvp"`, exact) or forward differences (`"fd"`,
+    about 1e-6 relative error), each one vmapped batch of rollouts (the primal included)."""
+    along_coordinates = basis is None
+    basis = jnp.eye(x.shape[0], dtype=x.dtype) if along_coordinates else basis
     if method == "jvp":
         r, jac = jax.vmap(lambda v: jax.jvp(f, (x,), (v,)), out_axes=(None, 0))(basis)
         return r, jac.T
     # Not below sqrt(eps): in float32 a 1e-6 step is a few ulps and the difference is noise.
     step = max(FD_STEP, float(np.sqrt(jnp.finfo(x.dtype).eps))) * jnp.maximum(1.0, jnp.abs(x))
+    step = step if along_coordinates else basis @ step
     points = jnp.concatenate([x[None, :], x[None, :] + basis * step[:, None]])
     values = jax.vmap(f)(points)
     return values[0], ((values[1:] - values[0][None, :]) / step[:, None]).T
+
+
+def _directions(problem, n_x, dtype):
+    """The rows of the blocks' Jacobian basis: every coordinate, or (a shared layout) its
+    parameter `columns` and then the segment state's coordinates."""
+    eye = jnp.eye(n_x, dtype=dtype)
+    if problem.layout is None:
+        return eye
+    P = problem.free.size
+    return jnp.concatenate([eye[problem.layout.columns], eye[P:]])
 
 
 @functools.partial(jax.jit, static_argnums=(1,))
 def normal_equations(problem, method, log_params, states, n_sub):
     """`NormalEquations` of `problem` at `(log_params (P,), states (S, 4N))` with `n_sub`
     RK4 sub-steps per sample (an int32 scalar, runtime: `problem.n_sub` is not used, so
-    one compiled program serves any count); `method` `"fd"` or `"jvp"`."""
+    one compiled program serves any count); `method` `"fd"` or `"jvp"`. With a shared
+    layout (`problem.layout`), the parameter blocks are those of its `columns` `(K,)`."""
     P = log_params.shape[0]
     seg = problem.segments
 
@@ -102,10 +121,11 @@ def normal_equations(problem, method, log_params, states, n_sub):
             return segment_residuals(problem, x[:P], y_, tau, q, w, n_sub)
 
         x = jnp.concatenate([log_params, y]) if problem.free_states else log_params
-        return _value_and_jacobian(f, x, method)
+        return _value_and_jacobian(f, x, method, _directions(problem, x.shape[0], x.dtype))
 
     r, jac = jax.vmap(one)(states, seg.tau, seg.q, seg.weight)
-    return blocks_of(r, jac, P, problem.free_states, problem.robust, problem.robust_scale)
+    K = P if problem.layout is None else problem.layout.columns.shape[0]
+    return blocks_of(r, jac, K, problem.free_states, problem.robust, problem.robust_scale)
 
 
 def blocks_of(r, jac, P, free_states, robust=None, robust_scale=1.0):
@@ -151,16 +171,18 @@ def data_cost(problem, log_params, states, n_sub):
 def evaluator(problem, spread, place, method, substeps=None):
     """`blocks(log_params, states) -> NormalEquations` (numpy in, device out) of `problem`,
     evaluated on `spread` (the problem with its segments padded and sharded over the
-    devices, `segments.spread_over_devices`) with `substeps(log_params)` RK4 sub-steps per
-    sample (default: `problem.n_sub`; a runtime value, so every count shares one program)."""
+    devices, `segments.spread_over_devices`, perhaps laid out for shared programs,
+    `shared_programs.lay_out`) with `substeps(log_params)` RK4 sub-steps per sample
+    (default: `problem.n_sub`; a runtime value, so every count shares one program)."""
     check_jacobian(method)
     count = _counter(problem, substeps)
     on_devices = dataclasses.replace(spread, n_sub=1)  # the count is a runtime argument
+    lift = shared_programs.lifter(spread, problem.free.size)
 
     def blocks(log_params, states):
         n_sub = jnp.int32(count(log_params))
-        out = normal_equations(on_devices, method, jnp.asarray(log_params), place(states), n_sub)
-        return out.first(problem.segments.count)
+        out = normal_equations(on_devices, method, lift(log_params), place(states), n_sub)
+        return out.first(problem.segments.count, problem.free.size)
 
     return blocks
 
@@ -170,10 +192,11 @@ def cost_evaluator(problem, spread, place, substeps=None):
     like `evaluator`'s blocks (padded segments carry no weight)."""
     count = _counter(problem, substeps)
     on_devices = dataclasses.replace(spread, n_sub=1)
+    lift = shared_programs.lifter(spread, problem.free.size)
 
     def cost(log_params, states):
         n_sub = jnp.int32(count(log_params))
-        return float(data_cost(on_devices, jnp.asarray(log_params), place(states), n_sub))
+        return float(data_cost(on_devices, lift(log_params), place(states), n_sub))
 
     return cost
 

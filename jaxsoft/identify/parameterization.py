@@ -62,14 +62,19 @@ class FreeSet:
             parts.append(np.log(value).reshape(-1))
         return np.concatenate(parts)
 
-    def unpack(self, theta, base):
+    def unpack(self, theta, base, held=None):
         """`base` with the free fields set to `exp(theta)`: traceable under jit; a numpy
-        `theta` is computed on the host (no small program to compile on the fit's path)."""
-        exp = np.exp if isinstance(theta, np.ndarray) else jnp.exp
-        shape = {name: field_shape(name, self.n_sections) for name in self.names}
-        return base.replace(
-            **{name: exp(theta[part]).reshape(shape[name]) for name, part in self.slices().items()}
-        )
+        `theta` is computed on the host (no small program to compile on the fit's path).
+        `held` `(size,)` bool: entries that keep `base`'s value whatever `theta` says (a
+        program laid out for more fields than one fit frees, `shared_programs`)."""
+        xp = np if isinstance(theta, np.ndarray) else jnp
+        values = {}
+        for name, part in self.slices().items():
+            value = xp.exp(theta[part]).reshape(field_shape(name, self.n_sections))
+            if held is not None:
+                value = xp.where(held[part].reshape(value.shape), getattr(base, name), value)
+            values[name] = value
+        return base.replace(**values)
 
     def split(self, values):
         """`{name: values[slice]}` of a per-entry array `(size,)` (e.g. standard errors)."""

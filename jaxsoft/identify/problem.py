@@ -52,7 +52,9 @@ class Problem:
     - `lower`, `upper` `(P,)`: bounds on `log_params` (solvers keep to them);
     - static: `model`, `free` (`FreeSet`), `free_states`, `n_sub` (RK4 sub-steps per
       sample), `robust` (None, `"huber"` or `"cauchy"` on the weighted residuals) and
-      `robust_scale` (where the robust loss departs from least squares, in noise stds).
+      `robust_scale` (where the robust loss departs from least squares, in noise stds);
+    - `layout`: None, or (the device-side problem of a fit whose programs serve other free
+      sets too) the `shared_programs.Layout` of `free`, a union of free sets.
     """
 
     segments: Segments
@@ -67,13 +69,15 @@ class Problem:
     n_sub: int = dataclasses.field(default=1, metadata={"static": True})
     robust: str | None = dataclasses.field(default=None, metadata={"static": True})
     robust_scale: float = dataclasses.field(default=1.0, metadata={"static": True})
+    layout: object = None
 
     def params(self, theta):
         """The `Params` of `theta` (a `Variables` or its `log_params`)."""
         log_params = theta.log_params if isinstance(theta, Variables) else theta
         return self.free.unpack(
-            log_params if isinstance(log_params, jax.Array) else np.asarray(log_params), self.base
-        )
+            log_params if isinstance(log_params, jax.Array) else np.asarray(log_params), self.base,
+            None if self.layout is None else self.layout.held,
+        )  # fmt: skip
 
     def variables(self, params=None, states=None):
         """`Variables` at `params` (default: `base`) and `states` (default: from the smoothed data)."""
@@ -139,7 +143,7 @@ def make_problem(
 def segment_residuals(problem, log_params, y0, tau, q, weight, n_sub, scan_stages=True, batched=True):
     """Weighted residuals `(L 2N,)` of one segment (inf if its rollout fails); `scan_stages`,
     `batched`: the rollout's layout (see `output_error.simulated_joints`)."""
-    params = problem.free.unpack(log_params, problem.base)
+    params = problem.params(log_params)
     return output_error.weighted_residuals(
         problem.model, params, y0, tau, q, weight, problem.segments.dt, n_sub, scan_stages, batched
     )

@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from jaxsoft.identify.shared_programs import SharedPrograms
 from jaxsoft.params import _FIELDS, DISSIPATION, Params
 
 MODELS = {"viscous": "damping", "rayleigh": "rayleigh", "material": "loss_time"}
@@ -232,9 +233,14 @@ def select_damping(
             f"damping auto: {', '.join(AUTO)} (material alone is left out: a diagonal damping like "
             "viscous, it fitted what viscous fitted on every Cosserat log; name it to fit it)"
         )
-    common = dict(free=free, fixed=fixed, validate=validate, progress=say, **fit_kwargs)
+    candidates = parse_candidates(candidates)
+    # One compilation of the Gauss-Newton programs serves every candidate (`shared_programs`).
+    programs = SharedPrograms(tuple(apply_candidate(candidate, free, fixed)[0] for candidate in candidates))
+    common = dict(
+        free=free, fixed=fixed, validate=validate, progress=say, share_programs=programs, **fit_kwargs
+    )
     results, rows = {}, []
-    for candidate in parse_candidates(candidates):
+    for candidate in candidates:
         name = label(candidate)
         say(f"damping candidate {name}")
         begin = time.perf_counter()
