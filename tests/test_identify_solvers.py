@@ -131,6 +131,40 @@ def test_levenberg_marquardt_finds_the_rosenbrock_minimum():
     np.testing.assert_allclose(float(at.cost), solution.cost)
 
 
+def test_a_step_that_gains_far_less_than_the_model_promised_does_not_end_the_fit():
+    """In Rosenbrock's curved valley (here 100 (theta_2 - theta_1^2)) steps gain less than 1 %
+    while the Gauss-Newton model promises more: taking that for convergence stopped at
+    (0.10, 0.01), far from the minimum at (1, 1) (measured with the model's promise ignored)."""
+    prob = lm_problem()
+
+    def valley(theta, states):
+        r = jnp.stack([100.0 * (theta[1] - theta[0] ** 2), 1.0 - theta[0]])
+        return jnp.broadcast_to(r, (states.shape[0], 2))
+
+    start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)
+    solution, _ = solvers.levenberg_marquardt(
+        prob, synthetic_blocks(valley, 2), start, max_iter=300, ftol=1e-2
+    )
+    assert solution.converged
+    np.testing.assert_allclose(solution.variables.log_params, [1.0, 1.0], atol=1e-6)
+
+
+@pytest.mark.parametrize("with_states", [False, True])
+def test_the_predicted_decrease_is_exact_for_linear_residuals(with_states):
+    """For `r = J x - b` the Gauss-Newton model is the cost itself: any step's predicted
+    decrease is its actual one."""
+    rng = np.random.default_rng(4)
+    J, b = rng.normal(size=(9, 5)), rng.normal(size=9)
+    x, step = rng.normal(size=5), rng.normal(size=5)
+    columns = 5 if with_states else 3  # the last two unknowns are a segment's state, or not unknowns
+    Jc, x_rest = J[:, :columns], J[:, columns:] @ x[columns:]
+    r0 = Jc @ x[:columns] + x_rest - b
+    r1 = Jc @ (x[:columns] + step[:columns]) + x_rest - b
+    H, g, cost = Jc.T @ Jc, Jc.T @ r0, r0 @ r0
+    expected = solvers.predicted_decrease(H, g, step[:3], step[3:columns].reshape(1, -1))
+    assert expected == pytest.approx(cost - r1 @ r1, rel=1e-12)
+
+
 def test_levenberg_marquardt_stops_at_max_iter_and_keeps_to_the_bounds():
     prob = lm_problem()
     start = problem.Variables(jnp.asarray([-1.2, 1.0]), prob.segments.y0)

@@ -215,7 +215,8 @@ def fit(
       (`output_error.substeps_at`);
       Levenberg-Marquardt evaluates each point with the count it needs (`substep_counter`).
     - `max_iter`, `ftol`: stop after `max_iter` iterations (per pass) or when an accepted
-      step lowers the cost by less than `ftol` (relative).
+      step lowers the cost by less than `ftol` (relative) where the Gauss-Newton model
+      expected little more (`solvers.EXPECTED_GAIN_TOL`).
     - `callback(iteration, cost, lam, step)`: after each iteration (`lam`, `step` NaN for
       optax); `progress(message)`: one line per stage as it starts.
 

@@ -36,6 +36,12 @@ MAX_LOG_STEP = 1.0
 # changes where the Gauss-Newton model is good, so climbing back a decade at a time from a
 # tiny damping would cost one rejected trial (a full evaluation) per decade.
 REJECTED_LAMBDA = 1e-6
+# A step that gains less than `ftol` ends the fit only if the Gauss-Newton model expected
+# less than this many noise variances (cost / dof) of decrease from it: the estimate is then
+# within about sqrt(0.04) = 0.2 standard errors of the model's minimum (the cost of weighted
+# residuals is a chi^2). Without it, a poor step in a curved valley (5e-7 of the cost gained
+# where the model promised 1.9e-3, the bundled chirp job's viscous fit) read as convergence.
+EXPECTED_GAIN_TOL = 0.04
 
 
 class EndSolve(Exception):
@@ -89,6 +95,14 @@ def assemble(problem, blocks, log_params):
     return H, np.concatenate([gt, gy.reshape(-1)]), cost
 
 
+def predicted_decrease(H, g, d_theta, d_states):
+    """The cost decrease the Gauss-Newton model `cost + 2 g.s + s^T H s` (`H`, `g` from
+    `assemble`) predicts for the step `s = [d_theta, d_states]` (the states' part only where
+    `H` has it)."""
+    s = np.concatenate([d_theta, np.ravel(d_states)]) if g.size > d_theta.size else d_theta
+    return float(-(2.0 * g @ s + s @ H @ s))
+
+
 def pressed_against_bounds(theta, gradient, lower, upper):
     """`(P,)` bool: entries of `theta` at a bound that the descent direction `-gradient`
     points out of (held for the next step)."""
@@ -138,9 +152,12 @@ def levenberg_marquardt(
     `admissible(log_params, trial_log_params) -> bool` (default: all are): a trial it
     refuses is rejected unevaluated, as a failed rollout is (`fit`: one that needs more than
     `MAX_SUBSTEP_GROWTH` times the RK4 sub-steps the pass started with); it may raise
-    `EndSolve` to stop at the current point (`fit`: the limit binds there). Stops when
-    the relative cost decrease falls below `ftol`, the step below `xtol`, or after
-    `max_iter`; `callback(iteration, cost, lam, step)` after each accepted step.
+    `EndSolve` to stop at the current point (`fit`: the limit binds there). Stops when an
+    accepted step lowers the cost by less than `ftol` (relative) and the Gauss-Newton model
+    expected no more than `EXPECTED_GAIN_TOL` noise variances of it (`predicted_decrease`;
+    a step that gains little where the model promised much is a poor step in a curved
+    valley, not a minimum), when the step falls below `xtol`, or after `max_iter`;
+    `callback(iteration, cost, lam, step)` after each accepted step.
 
     **Returns:** `(Solution, NormalEquations at the solution)`.
     """
@@ -193,13 +210,15 @@ def levenberg_marquardt(
             converged, message = True, "no step decreases the cost (at a minimum to working precision)"
             break
         decrease = (cost - cost_new) / cost
+        expected = predicted_decrease(H, g, theta_new - theta, y0_new - y0)
+        noise_variance = cost / max(np.size(current.r) - g.size, 1)  # chi^2/dof: 1 for a perfect fit
         step_size = float(np.max(np.abs(theta_new - theta)))
         theta, y0, cost, current, H, g = theta_new, y0_new, cost_new, trial, H_new, g_new
         lam = max(lam / 10.0, 1e-12)
         history.append(cost)
         if callback is not None:
             callback(iteration, cost, lam, step_size)
-        if decrease < ftol or step_size < xtol:
+        if (decrease < ftol and expected < EXPECTED_GAIN_TOL * noise_variance) or step_size < xtol:
             converged, message = True, "converged (cost or step below tolerance)"
             break
     solution = Solution(
