@@ -97,13 +97,12 @@ def _value_and_jacobian(f, x, method, basis=None):
 
 
 def _directions(problem, n_x, dtype):
-    """The rows of the blocks' Jacobian basis: every coordinate, or (a shared layout) its
-    parameter `columns` and then the segment state's coordinates."""
-    eye = jnp.eye(n_x, dtype=dtype)
+    """The rows of the blocks' Jacobian basis: None (every coordinate) without a shared
+    layout, else its parameter `columns` and then the segment state's coordinates."""
     if problem.layout is None:
-        return eye
-    P = problem.free.size
-    return jnp.concatenate([eye[problem.layout.columns], eye[P:]])
+        return None
+    eye = jnp.eye(n_x, dtype=dtype)
+    return jnp.concatenate([eye[problem.layout.columns], eye[problem.free.size :]])
 
 
 @functools.partial(jax.jit, static_argnums=(1,))
